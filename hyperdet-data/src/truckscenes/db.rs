@@ -1,0 +1,601 @@
+//! Loading a TruckScenes version directory: version auto-detection (as the devkit: the latest
+//! major.minor, `mini` before `trainval` before `test`), parallel JSON parsing with line and
+//! column in errors, token indices and a check that every referenced token exists.
+
+use super::tables::*;
+use crate::error::DatasetError;
+use serde::de::DeserializeOwned;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Token -> row index, one map per table.
+#[derive(Debug, Clone, Default)]
+pub struct TokenIndex {
+    pub attribute: HashMap<String, usize>,
+    pub calibrated_sensor: HashMap<String, usize>,
+    pub category: HashMap<String, usize>,
+    pub ego_pose: HashMap<String, usize>,
+    pub instance: HashMap<String, usize>,
+    pub sample: HashMap<String, usize>,
+    pub sample_annotation: HashMap<String, usize>,
+    pub sample_data: HashMap<String, usize>,
+    pub scene: HashMap<String, usize>,
+    pub sensor: HashMap<String, usize>,
+    pub visibility: HashMap<String, usize>,
+    pub weather_annotation: HashMap<String, usize>,
+}
+
+/// A loaded, indexed and reference-checked TruckScenes database (tables only; point files are
+/// read when a frame is built).
+#[derive(Debug, Clone)]
+pub struct TruckScenesDb {
+    pub root: PathBuf,
+    pub version: String,
+    pub tables: Tables,
+    pub index: TokenIndex,
+}
+
+/// Whether a directory name is a TruckScenes version directory; returns (major, minor, split).
+pub fn parse_version_dir(name: &str) -> Option<(u32, u32, &str)> {
+    let rest = name.strip_prefix('v')?;
+    let (num, split) = rest.split_once('-')?;
+    let (major, minor) = num.split_once('.')?;
+    if major.is_empty()
+        || minor.is_empty()
+        || !major.bytes().all(|b| b.is_ascii_digit())
+        || !minor.bytes().all(|b| b.is_ascii_digit())
+    {
+        return None;
+    }
+    if !matches!(split, "mini" | "trainval" | "test") {
+        return None;
+    }
+    Some((major.parse().ok()?, minor.parse().ok()?, split))
+}
+
+/// The version directory the devkit would pick under `root`.
+pub fn detect_version(root: &Path) -> Result<String, DatasetError> {
+    let rd = std::fs::read_dir(root).map_err(|source| DatasetError::Io {
+        path: root.to_path_buf(),
+        source,
+    })?;
+    let mut best: Option<(u32, u32, u32, String)> = None;
+    for entry in rd {
+        let entry = entry.map_err(|source| DatasetError::Io {
+            path: root.to_path_buf(),
+            source,
+        })?;
+        if !entry.path().is_dir() {
+            continue;
+        }
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if let Some((ma, mi, split)) = parse_version_dir(&name) {
+            let prio = match split {
+                "mini" => 3,
+                "trainval" => 2,
+                _ => 1,
+            };
+            let key = (ma, mi, prio, name.clone());
+            if best.as_ref().is_none_or(|b| key > *b) {
+                best = Some(key);
+            }
+        }
+    }
+    best.map(|b| b.3).ok_or_else(|| DatasetError::NoVersion {
+        root: root.to_path_buf(),
+    })
+}
+
+fn load_table<T: DeserializeOwned>(
+    dir: &Path,
+    name: &str,
+    optional: bool,
+) -> Result<Vec<T>, DatasetError> {
+    let path = dir.join(format!("{name}.json"));
+    let bytes = match std::fs::read(&path) {
+        Ok(b) => b,
+        Err(e) if optional && e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(source) => return Err(DatasetError::Io { path, source }),
+    };
+    serde_json::from_slice(&bytes).map_err(|e| DatasetError::json(&path, &e))
+}
+
+fn index_of<T>(
+    table: &'static str,
+    rows: &[T],
+    token: impl Fn(&T) -> &str,
+) -> Result<HashMap<String, usize>, DatasetError> {
+    let mut m = HashMap::with_capacity(rows.len());
+    for (i, r) in rows.iter().enumerate() {
+        if m.insert(token(r).to_string(), i).is_some() {
+            return Err(DatasetError::DuplicateToken {
+                table,
+                token: token(r).to_string(),
+            });
+        }
+    }
+    Ok(m)
+}
+
+impl TruckScenesDb {
+    /// Opens `root`, auto-detecting the version directory.
+    pub fn open(root: &Path) -> Result<Self, DatasetError> {
+        let version = detect_version(root)?;
+        Self::open_version(root, &version)
+    }
+
+    /// Opens `root/version`.
+    pub fn open_version(root: &Path, version: &str) -> Result<Self, DatasetError> {
+        let dir = root.join(version);
+        if !dir.is_dir() {
+            return Err(DatasetError::VersionNotFound { path: dir });
+        }
+        let tables = load_tables(&dir)?;
+        let index = build_index(&tables)?;
+        let db = Self {
+            root: root.to_path_buf(),
+            version: version.to_string(),
+            tables,
+            index,
+        };
+        db.check_references()?;
+        db.check_values()?;
+        Ok(db)
+    }
+
+    /// Builds a database from tables in memory (validated as on open).
+    pub fn from_tables(root: &Path, version: &str, tables: Tables) -> Result<Self, DatasetError> {
+        let index = build_index(&tables)?;
+        let db = Self {
+            root: root.to_path_buf(),
+            version: version.to_string(),
+            tables,
+            index,
+        };
+        db.check_references()?;
+        db.check_values()?;
+        Ok(db)
+    }
+
+    pub fn sample(&self, token: &str) -> Option<&Sample> {
+        self.index
+            .sample
+            .get(token)
+            .map(|&i| &self.tables.sample[i])
+    }
+    pub fn sample_data(&self, token: &str) -> Option<&SampleData> {
+        self.index
+            .sample_data
+            .get(token)
+            .map(|&i| &self.tables.sample_data[i])
+    }
+    pub fn ego_pose(&self, token: &str) -> Option<&EgoPose> {
+        self.index
+            .ego_pose
+            .get(token)
+            .map(|&i| &self.tables.ego_pose[i])
+    }
+    pub fn calibrated_sensor(&self, token: &str) -> Option<&CalibratedSensor> {
+        self.index
+            .calibrated_sensor
+            .get(token)
+            .map(|&i| &self.tables.calibrated_sensor[i])
+    }
+    pub fn sensor(&self, token: &str) -> Option<&Sensor> {
+        self.index
+            .sensor
+            .get(token)
+            .map(|&i| &self.tables.sensor[i])
+    }
+    pub fn sample_annotation(&self, token: &str) -> Option<&SampleAnnotation> {
+        self.index
+            .sample_annotation
+            .get(token)
+            .map(|&i| &self.tables.sample_annotation[i])
+    }
+    pub fn instance(&self, token: &str) -> Option<&Instance> {
+        self.index
+            .instance
+            .get(token)
+            .map(|&i| &self.tables.instance[i])
+    }
+    pub fn category(&self, token: &str) -> Option<&Category> {
+        self.index
+            .category
+            .get(token)
+            .map(|&i| &self.tables.category[i])
+    }
+    pub fn attribute(&self, token: &str) -> Option<&Attribute> {
+        self.index
+            .attribute
+            .get(token)
+            .map(|&i| &self.tables.attribute[i])
+    }
+    pub fn visibility(&self, token: &str) -> Option<&Visibility> {
+        self.index
+            .visibility
+            .get(token)
+            .map(|&i| &self.tables.visibility[i])
+    }
+    pub fn scene(&self, token: &str) -> Option<&Scene> {
+        self.index.scene.get(token).map(|&i| &self.tables.scene[i])
+    }
+
+    /// Every token reference resolves (empty `prev`/`next` and visibility are allowed).
+    fn check_references(&self) -> Result<(), DatasetError> {
+        let t = &self.tables;
+        let ix = &self.index;
+        fn chk(
+            table: &'static str,
+            token: &str,
+            field: &'static str,
+            target: &'static str,
+            map: &HashMap<String, usize>,
+            value: &str,
+            may_be_empty: bool,
+        ) -> Result<(), DatasetError> {
+            if (may_be_empty && value.is_empty()) || map.contains_key(value) {
+                Ok(())
+            } else {
+                Err(DatasetError::DanglingToken {
+                    table,
+                    token: token.into(),
+                    field,
+                    target,
+                    missing: value.into(),
+                })
+            }
+        }
+        for r in &t.scene {
+            chk(
+                "scene",
+                &r.token,
+                "first_sample_token",
+                "sample",
+                &ix.sample,
+                &r.first_sample_token,
+                false,
+            )?;
+            chk(
+                "scene",
+                &r.token,
+                "last_sample_token",
+                "sample",
+                &ix.sample,
+                &r.last_sample_token,
+                false,
+            )?;
+            if let Some(w) = &r.weather_annotation_token
+                && !t.weather_annotation.is_empty()
+            {
+                chk(
+                    "scene",
+                    &r.token,
+                    "weather_annotation_token",
+                    "weather_annotation",
+                    &ix.weather_annotation,
+                    w,
+                    true,
+                )?;
+            }
+        }
+        for r in &t.sample {
+            chk(
+                "sample",
+                &r.token,
+                "scene_token",
+                "scene",
+                &ix.scene,
+                &r.scene_token,
+                false,
+            )?;
+            chk(
+                "sample", &r.token, "prev", "sample", &ix.sample, &r.prev, true,
+            )?;
+            chk(
+                "sample", &r.token, "next", "sample", &ix.sample, &r.next, true,
+            )?;
+        }
+        for r in &t.sample_data {
+            chk(
+                "sample_data",
+                &r.token,
+                "sample_token",
+                "sample",
+                &ix.sample,
+                &r.sample_token,
+                false,
+            )?;
+            chk(
+                "sample_data",
+                &r.token,
+                "ego_pose_token",
+                "ego_pose",
+                &ix.ego_pose,
+                &r.ego_pose_token,
+                false,
+            )?;
+            chk(
+                "sample_data",
+                &r.token,
+                "calibrated_sensor_token",
+                "calibrated_sensor",
+                &ix.calibrated_sensor,
+                &r.calibrated_sensor_token,
+                false,
+            )?;
+            chk(
+                "sample_data",
+                &r.token,
+                "prev",
+                "sample_data",
+                &ix.sample_data,
+                &r.prev,
+                true,
+            )?;
+            chk(
+                "sample_data",
+                &r.token,
+                "next",
+                "sample_data",
+                &ix.sample_data,
+                &r.next,
+                true,
+            )?;
+        }
+        for r in &t.calibrated_sensor {
+            chk(
+                "calibrated_sensor",
+                &r.token,
+                "sensor_token",
+                "sensor",
+                &ix.sensor,
+                &r.sensor_token,
+                false,
+            )?;
+        }
+        for r in &t.sample_annotation {
+            chk(
+                "sample_annotation",
+                &r.token,
+                "sample_token",
+                "sample",
+                &ix.sample,
+                &r.sample_token,
+                false,
+            )?;
+            chk(
+                "sample_annotation",
+                &r.token,
+                "instance_token",
+                "instance",
+                &ix.instance,
+                &r.instance_token,
+                false,
+            )?;
+            chk(
+                "sample_annotation",
+                &r.token,
+                "visibility_token",
+                "visibility",
+                &ix.visibility,
+                &r.visibility_token,
+                true,
+            )?;
+            for a in &r.attribute_tokens {
+                chk(
+                    "sample_annotation",
+                    &r.token,
+                    "attribute_tokens",
+                    "attribute",
+                    &ix.attribute,
+                    a,
+                    false,
+                )?;
+            }
+            chk(
+                "sample_annotation",
+                &r.token,
+                "prev",
+                "sample_annotation",
+                &ix.sample_annotation,
+                &r.prev,
+                true,
+            )?;
+            chk(
+                "sample_annotation",
+                &r.token,
+                "next",
+                "sample_annotation",
+                &ix.sample_annotation,
+                &r.next,
+                true,
+            )?;
+        }
+        for r in &t.instance {
+            chk(
+                "instance",
+                &r.token,
+                "category_token",
+                "category",
+                &ix.category,
+                &r.category_token,
+                false,
+            )?;
+            chk(
+                "instance",
+                &r.token,
+                "first_annotation_token",
+                "sample_annotation",
+                &ix.sample_annotation,
+                &r.first_annotation_token,
+                false,
+            )?;
+            chk(
+                "instance",
+                &r.token,
+                "last_annotation_token",
+                "sample_annotation",
+                &ix.sample_annotation,
+                &r.last_annotation_token,
+                false,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Numbers that would poison geometry: non-finite poses, zero quaternions, bad sizes.
+    fn check_values(&self) -> Result<(), DatasetError> {
+        fn pose_ok(
+            table: &'static str,
+            token: &str,
+            tr: &[f64; 3],
+            q: &[f64; 4],
+        ) -> Result<(), DatasetError> {
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !tr.iter().chain(q.iter()).all(|v| v.is_finite()) || n < 1e-6 {
+                return Err(DatasetError::Invalid {
+                    table,
+                    token: token.into(),
+                    reason: format!(
+                        "translation {tr:?} / rotation {q:?} is not a finite pose with a non-zero quaternion"
+                    ),
+                });
+            }
+            Ok(())
+        }
+        let t = &self.tables;
+        for r in &t.ego_pose {
+            pose_ok("ego_pose", &r.token, &r.translation, &r.rotation)?;
+        }
+        for r in &t.calibrated_sensor {
+            pose_ok("calibrated_sensor", &r.token, &r.translation, &r.rotation)?;
+        }
+        for r in &t.sample_annotation {
+            pose_ok("sample_annotation", &r.token, &r.translation, &r.rotation)?;
+            if !r.size.iter().all(|s| s.is_finite() && *s >= 0.0) {
+                return Err(DatasetError::Invalid {
+                    table: "sample_annotation",
+                    token: r.token.clone(),
+                    reason: format!("size {:?} is not finite and non-negative", r.size),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+fn load_tables(dir: &Path) -> Result<Tables, DatasetError> {
+    // The large tables (sample_data, ego_pose, ego motion, annotations) parse in parallel.
+    let ((a, b), (c, d)) = rayon::join(
+        || {
+            rayon::join(
+                || -> Result<_, DatasetError> {
+                    Ok((
+                        load_table(dir, "sample_data", false)?,
+                        load_table(dir, "sample", false)?,
+                        load_table(dir, "scene", false)?,
+                    ))
+                },
+                || -> Result<_, DatasetError> {
+                    Ok((
+                        load_table(dir, "ego_pose", false)?,
+                        load_table(dir, "calibrated_sensor", false)?,
+                        load_table(dir, "sensor", false)?,
+                    ))
+                },
+            )
+        },
+        || {
+            rayon::join(
+                || -> Result<_, DatasetError> {
+                    Ok((
+                        load_table(dir, "ego_motion_chassis", false)?,
+                        load_table(dir, "ego_motion_cabin", false)?,
+                    ))
+                },
+                || -> Result<_, DatasetError> {
+                    Ok((
+                        load_table(dir, "sample_annotation", false)?,
+                        load_table(dir, "instance", false)?,
+                        load_table(dir, "category", false)?,
+                        load_table(dir, "attribute", false)?,
+                        load_table(dir, "visibility", false)?,
+                        load_table(dir, "weather_annotation", true)?,
+                    ))
+                },
+            )
+        },
+    );
+    let (sample_data, sample, scene) = a?;
+    let (ego_pose, calibrated_sensor, sensor) = b?;
+    let (ego_motion_chassis, ego_motion_cabin) = c?;
+    let (sample_annotation, instance, category, attribute, visibility, weather_annotation) = d?;
+    Ok(Tables {
+        attribute,
+        calibrated_sensor,
+        category,
+        ego_motion_cabin,
+        ego_motion_chassis,
+        ego_pose,
+        instance,
+        sample,
+        sample_annotation,
+        sample_data,
+        scene,
+        sensor,
+        visibility,
+        weather_annotation,
+    })
+}
+
+fn build_index(t: &Tables) -> Result<TokenIndex, DatasetError> {
+    Ok(TokenIndex {
+        attribute: index_of("attribute", &t.attribute, |r| &r.token)?,
+        calibrated_sensor: index_of("calibrated_sensor", &t.calibrated_sensor, |r| &r.token)?,
+        category: index_of("category", &t.category, |r| &r.token)?,
+        ego_pose: index_of("ego_pose", &t.ego_pose, |r| &r.token)?,
+        instance: index_of("instance", &t.instance, |r| &r.token)?,
+        sample: index_of("sample", &t.sample, |r| &r.token)?,
+        sample_annotation: index_of("sample_annotation", &t.sample_annotation, |r| &r.token)?,
+        sample_data: index_of("sample_data", &t.sample_data, |r| &r.token)?,
+        scene: index_of("scene", &t.scene, |r| &r.token)?,
+        sensor: index_of("sensor", &t.sensor, |r| &r.token)?,
+        visibility: index_of("visibility", &t.visibility, |r| &r.token)?,
+        weather_annotation: index_of("weather_annotation", &t.weather_annotation, |r| &r.token)?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn version_dir_pattern() {
+        assert_eq!(parse_version_dir("v1.2-mini"), Some((1, 2, "mini")));
+        assert_eq!(
+            parse_version_dir("v10.0-trainval"),
+            Some((10, 0, "trainval"))
+        );
+        assert_eq!(parse_version_dir("v1.2-val"), None);
+        assert_eq!(parse_version_dir("v1-mini"), None);
+        assert_eq!(parse_version_dir("1.2-mini"), None);
+    }
+
+    #[test]
+    fn detect_prefers_latest_then_mini() {
+        let d = tempfile::tempdir().unwrap();
+        for v in [
+            "v1.0-trainval",
+            "v1.2-test",
+            "v1.2-trainval",
+            "v1.1-mini",
+            "notes",
+        ] {
+            std::fs::create_dir(d.path().join(v)).unwrap();
+        }
+        assert_eq!(detect_version(d.path()).unwrap(), "v1.2-trainval");
+        std::fs::create_dir(d.path().join("v1.2-mini")).unwrap();
+        assert_eq!(detect_version(d.path()).unwrap(), "v1.2-mini");
+    }
+}

@@ -1,0 +1,1 @@
+//! Test-only root package: the cross-crate scenarios live in `tests/`.
