@@ -291,3 +291,6 @@ impl PcdError {
         self
     }
 }
+
+#[cfg(test)]
+mod tests;

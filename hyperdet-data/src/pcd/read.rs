@@ -254,6 +254,13 @@ fn decode_ascii(h: &PcdHeader, body: &[u8]) -> Result<Vec<Column>, PcdError> {
             h.points
         )));
     }
+    // Every writer ends a point line with a newline; a file that stops right after the last
+    // value may have been cut inside it (a shortened number still parses).
+    if h.points > 0 && last_point_ends_file(text) {
+        return Err(truncated(
+            "ascii data ends inside the last point line (no final newline)".into(),
+        ));
+    }
     Ok(h.fields
         .iter()
         .zip(cols)
@@ -263,4 +270,10 @@ fn decode_ascii(h: &PcdHeader, body: &[u8]) -> Result<Vec<Column>, PcdError> {
             data,
         })
         .collect())
+}
+
+/// Whether the last non-blank line of `text` is not followed by a newline.
+fn last_point_ends_file(text: &str) -> bool {
+    let t = text.trim_end_matches([' ', '\t', '\r']);
+    !t.is_empty() && !t.ends_with('\n')
 }
