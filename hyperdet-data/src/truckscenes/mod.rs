@@ -4,6 +4,7 @@
 pub mod categories;
 pub mod db;
 pub mod tables;
+pub mod testkit;
 pub mod writer;
 
 pub use db::{TruckScenesDb, detect_version};
