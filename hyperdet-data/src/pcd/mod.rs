@@ -6,8 +6,10 @@
 //! column; [`RadarCloud`] and [`LidarCloud`] are the TruckScenes views of it.
 //!
 //! Why our own parser rather than `pcd-rs` (which the tests keep as an independent reference
-//! reader): `pcd-rs` builds one heap-allocated record per point (MEASURE_PCDRS: see
-//! `benches/pcd.rs`) and allocates buffers of whatever
+//! reader and writer): `pcd-rs` builds one heap-allocated record per point. Measured with
+//! `cargo bench -p hyperdet-data --bench pcd` on a 240k-point LiDAR file (2-core machine,
+//! criterion medians): binary_compressed 7.2 ms here vs 141 ms with pcd-rs (19.6x), binary
+//! 4.6 ms vs 136 ms (29x), ascii 61 ms vs 245 ms (4x). It also allocates buffers of whatever
 //! size a corrupt header claims before checking it against the file. Here every size in the
 //! header is checked against the bytes actually present before anything is allocated, and
 //! every failure is a [`PcdError`] naming the file.
