@@ -10,7 +10,15 @@ use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
     let root = std::env::temp_dir().join("hyperdet-bench-mini-v1");
-    let spec = TinySpec { scenes: 10, keyframes_per_scene: 40, landmarks: 3000, lidar_ground_points: 39_000, point_scenes: 1, ..TinySpec::default() };
+    let spec = TinySpec {
+        scenes: 10,
+        keyframes_per_scene: 40,
+        landmarks: 3000,
+        lidar_ground_points: 39_000,
+        point_scenes: 1,
+        lidar_sweeps: false,
+        ..TinySpec::default()
+    };
     if !root.join("v1.2-mini/sample.json").exists() {
         write_tiny(&root, &spec).expect("generate bench dataset");
     }
@@ -29,12 +37,23 @@ fn bench(c: &mut Criterion) {
     );
     let mut g = c.benchmark_group("dataset_mini");
     g.sample_size(10);
-    g.bench_function("open", |b| b.iter(|| black_box(Dataset::open(black_box(&root)).unwrap())));
+    g.bench_function("open", |b| {
+        b.iter(|| black_box(Dataset::open(black_box(&root)).unwrap()))
+    });
     let opts = FrameOptions::default();
-    g.bench_function("frame_radar_and_lidar", |b| b.iter(|| black_box(ds.frame(black_box(keys[20]), &opts).unwrap())));
-    let radar_only = FrameOptions { load_lidar: false, ..FrameOptions::default() };
-    g.bench_function("frame_radar_only", |b| b.iter(|| black_box(ds.frame(black_box(keys[20]), &radar_only).unwrap())));
-    g.bench_function("frames_40_parallel", |b| b.iter(|| black_box(ds.frames(black_box(&keys), &opts))));
+    g.bench_function("frame_radar_and_lidar", |b| {
+        b.iter(|| black_box(ds.frame(black_box(keys[20]), &opts).unwrap()))
+    });
+    let radar_only = FrameOptions {
+        load_lidar: false,
+        ..FrameOptions::default()
+    };
+    g.bench_function("frame_radar_only", |b| {
+        b.iter(|| black_box(ds.frame(black_box(keys[20]), &radar_only).unwrap()))
+    });
+    g.bench_function("frames_40_parallel", |b| {
+        b.iter(|| black_box(ds.frames(black_box(&keys), &opts)))
+    });
     g.finish();
 }
 

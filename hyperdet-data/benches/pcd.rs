@@ -14,8 +14,14 @@ fn lidar(n: usize) -> LidarCloud {
         s ^= s << 5;
         (s as f32 / u32::MAX as f32) * 2.0 - 1.0
     };
-    let xyz = (0..n).map(|_| [rnd() * 80.0, rnd() * 80.0, rnd() * 3.0]).collect();
-    LidarCloud { xyz, intensity: (0..n).map(|i| (i % 256) as f32).collect(), timestamp: (0..n).map(|i| 1_695_000_000_000_000 + i as u64).collect() }
+    let xyz = (0..n)
+        .map(|_| [rnd() * 80.0, rnd() * 80.0, rnd() * 3.0])
+        .collect();
+    LidarCloud {
+        xyz,
+        intensity: (0..n).map(|i| (i % 256) as f32).collect(),
+        timestamp: (0..n).map(|i| 1_695_000_000_000_000 + i as u64).collect(),
+    }
 }
 
 fn bench(c: &mut Criterion) {
@@ -23,7 +29,11 @@ fn bench(c: &mut Criterion) {
     let table = cloud.to_table();
     let mut g = c.benchmark_group("pcd_lidar_240k");
     g.sample_size(10);
-    for enc in [DataEncoding::BinaryCompressed, DataEncoding::Binary, DataEncoding::Ascii] {
+    for enc in [
+        DataEncoding::BinaryCompressed,
+        DataEncoding::Binary,
+        DataEncoding::Ascii,
+    ] {
         let bytes = encode_pcd(&table, enc).unwrap();
         g.bench_function(format!("hyperdet/{}", enc.keyword()), |b| {
             b.iter(|| {
@@ -38,7 +48,9 @@ fn bench(c: &mut Criterion) {
                 black_box(recs)
             })
         });
-        g.bench_function(format!("hyperdet-write/{}", enc.keyword()), |b| b.iter(|| black_box(encode_pcd(black_box(&table), enc).unwrap())));
+        g.bench_function(format!("hyperdet-write/{}", enc.keyword()), |b| {
+            b.iter(|| black_box(encode_pcd(black_box(&table), enc).unwrap()))
+        });
     }
     g.finish();
 }

@@ -5,7 +5,7 @@
 use hyperdet_data::dataset::{Dataset, FrameOptions};
 use hyperdet_data::error::DatasetError;
 use hyperdet_data::geometry::transform_points;
-use hyperdet_data::pcd::{NonFinite, RadarCloud, write_pcd, DataEncoding};
+use hyperdet_data::pcd::{DataEncoding, NonFinite, RadarCloud, write_pcd};
 use hyperdet_data::truckscenes::testkit::{self, TinySpec};
 use nalgebra::Point3;
 use std::path::Path;
@@ -26,9 +26,15 @@ fn opens_and_indexes() {
     assert_eq!(ds.keyframes().len(), spec.scenes * spec.keyframes_per_scene);
     assert_eq!(ds.channels("radar").len(), 6);
     assert_eq!(ds.channels("lidar").len(), 6);
-    assert_eq!(ds.split_keyframes("train").unwrap().len(), 2 * spec.keyframes_per_scene);
+    assert_eq!(
+        ds.split_keyframes("train").unwrap().len(),
+        2 * spec.keyframes_per_scene
+    );
     assert!(ds.split_keyframes("val").unwrap().is_empty());
-    assert!(matches!(ds.split_keyframes("nope"), Err(DatasetError::Unknown { .. })));
+    assert!(matches!(
+        ds.split_keyframes("nope"),
+        Err(DatasetError::Unknown { .. })
+    ));
     // Official split names are known even though none of their scenes is present.
     assert!(ds.split_keyframes("mini_val").unwrap().is_empty());
 }
@@ -45,7 +51,10 @@ fn frame_window_and_static_accumulation_in_closed_form() {
         let sweeps: Vec<_> = f.radar.iter().filter(|s| s.meta.channel == ch).collect();
         assert!((10..=11).contains(&sweeps.len()), "{ch}: {}", sweeps.len());
         for w in sweeps.windows(2) {
-            assert_eq!(w[0].meta.timestamp - w[1].meta.timestamp, testkit::RADAR_PERIOD);
+            assert_eq!(
+                w[0].meta.timestamp - w[1].meta.timestamp,
+                testkit::RADAR_PERIOD
+            );
         }
         assert!(sweeps.iter().all(|s| s.meta.dt(f.timestamp) <= 0.5 + 1e-9));
     }
@@ -67,15 +76,22 @@ fn frame_window_and_static_accumulation_in_closed_form() {
         for p in transform_points(&t, &xyz) {
             let best = landmarks
                 .iter()
-                .map(|l| ((p[0] as f64 - l[0]).powi(2) + (p[1] as f64 - l[1]).powi(2) + (p[2] as f64 - l[2]).powi(2)).sqrt())
+                .map(|l| {
+                    ((p[0] as f64 - l[0]).powi(2)
+                        + (p[1] as f64 - l[1]).powi(2)
+                        + (p[2] as f64 - l[2]).powi(2))
+                    .sqrt()
+                })
                 .fold(f64::INFINITY, f64::min);
             worst = worst.max(best);
             n += 1;
         }
         // Doppler of a static return: v_d = -u . v_sensor (sensor frame).
-        let v_sensor = s.meta.ego_from_sensor.rotation.inverse() * nalgebra::Vector3::new(spec.ego_speed, 0.0, 0.0);
+        let v_sensor = s.meta.ego_from_sensor.rotation.inverse()
+            * nalgebra::Vector3::new(spec.ego_speed, 0.0, 0.0);
         for p in &s.cloud.points {
-            let u = nalgebra::Vector3::new(p.xyz[0] as f64, p.xyz[1] as f64, p.xyz[2] as f64).normalize();
+            let u = nalgebra::Vector3::new(p.xyz[0] as f64, p.xyz[1] as f64, p.xyz[2] as f64)
+                .normalize();
             assert!((p.doppler() as f64 + u.dot(&v_sensor)).abs() < 1e-4);
         }
     }
@@ -91,23 +107,53 @@ fn annotations_in_keyframe_ego_frame_with_centered_velocity() {
     let (d, _spec) = world();
     let ds = Dataset::open(d.path()).unwrap();
     let keys = ds.scene_keyframes(0);
-    let f = ds.frame(keys[1], &FrameOptions { load_lidar: false, ..Default::default() }).unwrap();
+    let f = ds
+        .frame(
+            keys[1],
+            &FrameOptions {
+                load_lidar: false,
+                ..Default::default()
+            },
+        )
+        .unwrap();
     assert!(f.lidar.is_empty());
     assert_eq!(f.annotations.len(), 12);
     let ego_x = f.global_from_ego.translation.x;
     for a in &f.annotations {
-        let j: usize = f.annotations.iter().position(|b| b.token == a.token).unwrap();
+        let j: usize = f
+            .annotations
+            .iter()
+            .position(|b| b.token == a.token)
+            .unwrap();
         let (cat, wlh, c, v) = testkit::object(0, j, f.timestamp);
         assert_eq!(a.category, cat);
         assert!((a.box_ego.center.x - (c[0] - ego_x)).abs() < 1e-6);
         assert!((a.box_ego.center.y - (c[1] - testkit::ORIGIN[1])).abs() < 1e-6);
         assert_eq!(a.size, wlh);
-        assert!((a.box_ego.velocity.x - v[0]).abs() < 1e-9, "{} {:?}", a.category, a.box_ego.velocity);
+        assert!(
+            (a.box_ego.velocity.x - v[0]).abs() < 1e-9,
+            "{} {:?}",
+            a.category,
+            a.box_ego.velocity
+        );
         assert!(a.box_ego.velocity.y.abs() < 1e-9);
     }
     let classes: Vec<Option<&str>> = f.annotations.iter().take(6).map(|a| a.class).collect();
-    assert_eq!(classes, vec![Some("car"), Some("truck"), Some("pedestrian"), Some("bicycle"), None, Some("traffic_cone")]);
-    assert_eq!(f.annotations[0].attributes, vec!["vehicle.moving".to_string()]);
+    assert_eq!(
+        classes,
+        vec![
+            Some("car"),
+            Some("truck"),
+            Some("pedestrian"),
+            Some("bicycle"),
+            None,
+            Some("traffic_cone")
+        ]
+    );
+    assert_eq!(
+        f.annotations[0].attributes,
+        vec!["vehicle.moving".to_string()]
+    );
     assert!(f.annotations.iter().all(|a| a.visibility.starts_with('v')));
 }
 
@@ -141,7 +187,10 @@ fn missing_point_file_names_token_and_path() {
     let e = ds.frame(key, &FrameOptions::default()).unwrap_err();
     let msg = e.to_string();
     assert!(matches!(e, DatasetError::MissingFile { .. }), "{msg}");
-    assert!(msg.contains(&victim.sample_data_token) && msg.contains(&rec.filename), "{msg}");
+    assert!(
+        msg.contains(&victim.sample_data_token) && msg.contains(&rec.filename),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -156,10 +205,28 @@ fn non_finite_points_are_rejected_or_dropped() {
     let mut cloud = sweep.cloud.clone();
     cloud.points[1].xyz[2] = f32::NAN;
     write_pcd(&path, &cloud.to_table(), DataEncoding::Binary).unwrap();
-    let msg = ds.frame(key, &FrameOptions::default()).unwrap_err().to_string();
-    assert!(msg.contains(&rec.filename) && msg.contains("\"z\" of point 1"), "{msg}");
-    let f2 = ds.frame(key, &FrameOptions { non_finite: NonFinite::Drop, ..Default::default() }).unwrap();
-    let s2 = f2.radar.iter().find(|s| s.meta.sample_data_token == sweep.meta.sample_data_token).unwrap();
+    let msg = ds
+        .frame(key, &FrameOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains(&rec.filename) && msg.contains("\"z\" of point 1"),
+        "{msg}"
+    );
+    let f2 = ds
+        .frame(
+            key,
+            &FrameOptions {
+                non_finite: NonFinite::Drop,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+    let s2 = f2
+        .radar
+        .iter()
+        .find(|s| s.meta.sample_data_token == sweep.meta.sample_data_token)
+        .unwrap();
     assert_eq!(s2.meta.dropped_non_finite, 1);
     assert_eq!(s2.cloud.points.len(), sweep.cloud.points.len() - 1);
     let (c, _) = RadarCloud::read(&path, NonFinite::Drop).unwrap();
@@ -171,9 +238,14 @@ fn dangling_token_is_reported() {
     let (d, _) = world();
     let ds = Dataset::open(d.path()).unwrap();
     let sd = ds.db().tables.sample_data[5].clone();
-    edit_table(d.path(), "sample_data", |s| s.replacen(&sd.ego_pose_token, "feedfacefeedfacefeedfacefeedface", 1));
+    edit_table(d.path(), "sample_data", |s| {
+        s.replacen(&sd.ego_pose_token, "feedfacefeedfacefeedfacefeedface", 1)
+    });
     let msg = Dataset::open(d.path()).unwrap_err().to_string();
-    assert!(msg.contains("sample_data") && msg.contains("ego_pose_token") && msg.contains("feedface"), "{msg}");
+    assert!(
+        msg.contains("sample_data") && msg.contains("ego_pose_token") && msg.contains("feedface"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -187,7 +259,10 @@ fn malformed_json_reports_line_and_column() {
     let e = Dataset::open(d.path()).unwrap_err();
     let msg = e.to_string();
     assert!(matches!(e, DatasetError::Json { line: 4, .. }), "{msg}");
-    assert!(msg.contains("sample.json") && msg.contains("line 4, column"), "{msg}");
+    assert!(
+        msg.contains("sample.json") && msg.contains("line 4, column"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -199,7 +274,12 @@ fn missing_table_and_version_are_reported() {
     let empty = tempfile::tempdir().unwrap();
     let msg = Dataset::open(empty.path()).unwrap_err().to_string();
     assert!(msg.contains("no version directory"), "{msg}");
-    assert!(Dataset::open_version(d.path(), "v9.9-mini").unwrap_err().to_string().contains("v9.9-mini"));
+    assert!(
+        Dataset::open_version(d.path(), "v9.9-mini")
+            .unwrap_err()
+            .to_string()
+            .contains("v9.9-mini")
+    );
 }
 
 #[test]
@@ -207,15 +287,39 @@ fn missing_channel_errors_or_is_skipped() {
     let (d, _) = world();
     let ds = Dataset::open(d.path()).unwrap();
     let key = ds.keyframes()[0];
-    let opts = FrameOptions { radar_channels: vec!["RADAR_TOP".into()], ..Default::default() };
+    let opts = FrameOptions {
+        radar_channels: vec!["RADAR_TOP".into()],
+        ..Default::default()
+    };
     let msg = ds.frame(key, &opts).unwrap_err().to_string();
     assert!(msg.contains("RADAR_TOP") && msg.contains(key), "{msg}");
-    let f = ds.frame(key, &FrameOptions { skip_missing_channels: true, ..opts }).unwrap();
+    let f = ds
+        .frame(
+            key,
+            &FrameOptions {
+                skip_missing_channels: true,
+                ..opts
+            },
+        )
+        .unwrap();
     assert_eq!(f.missing_channels, vec!["RADAR_TOP".to_string()]);
     assert!(f.radar.is_empty());
-    assert!(ds.frame("0000", &FrameOptions::default()).unwrap_err().to_string().contains("0000"));
-    let bad = FrameOptions { radar_window_s: f64::NAN, ..Default::default() };
-    assert!(ds.frame(key, &bad).unwrap_err().to_string().contains("radar_window_s"));
+    assert!(
+        ds.frame("0000", &FrameOptions::default())
+            .unwrap_err()
+            .to_string()
+            .contains("0000")
+    );
+    let bad = FrameOptions {
+        radar_window_s: f64::NAN,
+        ..Default::default()
+    };
+    assert!(
+        ds.frame(key, &bad)
+            .unwrap_err()
+            .to_string()
+            .contains("radar_window_s")
+    );
 }
 
 #[test]

@@ -4,10 +4,18 @@
 use super::*;
 use proptest::prelude::*;
 
-const ENCODINGS: [DataEncoding; 3] = [DataEncoding::Ascii, DataEncoding::Binary, DataEncoding::BinaryCompressed];
+const ENCODINGS: [DataEncoding; 3] = [
+    DataEncoding::Ascii,
+    DataEncoding::Binary,
+    DataEncoding::BinaryCompressed,
+];
 
 fn col(name: &str, count: usize, data: ColumnData) -> Column {
-    Column { name: name.into(), count, data }
+    Column {
+        name: name.into(),
+        count,
+        data,
+    }
 }
 
 fn lidar_like(n: usize) -> PointTable {
@@ -18,8 +26,20 @@ fn lidar_like(n: usize) -> PointTable {
             col("x", 1, f(0.0)),
             col("y", 1, f(1.0)),
             col("z", 1, f(2.0)),
-            col("intensity", 1, ColumnData::F32((0..n).map(|i| (i % 255) as f32).collect())),
-            col("timestamp", 1, ColumnData::U64((0..n).map(|i| 1_700_000_000_000_000 + i as u64 * 7).collect())),
+            col(
+                "intensity",
+                1,
+                ColumnData::F32((0..n).map(|i| (i % 255) as f32).collect()),
+            ),
+            col(
+                "timestamp",
+                1,
+                ColumnData::U64(
+                    (0..n)
+                        .map(|i| 1_700_000_000_000_000 + i as u64 * 7)
+                        .collect(),
+                ),
+            ),
         ],
     )
 }
@@ -29,18 +49,45 @@ fn arb_column(n: usize) -> impl Strategy<Value = Column> {
     (name, 1usize..4, 0usize..10).prop_flat_map(move |(name, count, kind)| {
         let len = n * count;
         let data: BoxedStrategy<ColumnData> = match kind {
-            0 => prop::collection::vec(any::<i8>(), len).prop_map(ColumnData::I8).boxed(),
-            1 => prop::collection::vec(any::<i16>(), len).prop_map(ColumnData::I16).boxed(),
-            2 => prop::collection::vec(any::<i32>(), len).prop_map(ColumnData::I32).boxed(),
-            3 => prop::collection::vec(any::<i64>(), len).prop_map(ColumnData::I64).boxed(),
-            4 => prop::collection::vec(any::<u8>(), len).prop_map(ColumnData::U8).boxed(),
-            5 => prop::collection::vec(any::<u16>(), len).prop_map(ColumnData::U16).boxed(),
-            6 => prop::collection::vec(any::<u32>(), len).prop_map(ColumnData::U32).boxed(),
-            7 => prop::collection::vec(any::<u64>(), len).prop_map(ColumnData::U64).boxed(),
-            8 => prop::collection::vec(prop::num::f32::NORMAL | prop::num::f32::ZERO | prop::num::f32::SUBNORMAL, len).prop_map(ColumnData::F32).boxed(),
-            _ => prop::collection::vec(prop::num::f64::NORMAL | prop::num::f64::ZERO, len).prop_map(ColumnData::F64).boxed(),
+            0 => prop::collection::vec(any::<i8>(), len)
+                .prop_map(ColumnData::I8)
+                .boxed(),
+            1 => prop::collection::vec(any::<i16>(), len)
+                .prop_map(ColumnData::I16)
+                .boxed(),
+            2 => prop::collection::vec(any::<i32>(), len)
+                .prop_map(ColumnData::I32)
+                .boxed(),
+            3 => prop::collection::vec(any::<i64>(), len)
+                .prop_map(ColumnData::I64)
+                .boxed(),
+            4 => prop::collection::vec(any::<u8>(), len)
+                .prop_map(ColumnData::U8)
+                .boxed(),
+            5 => prop::collection::vec(any::<u16>(), len)
+                .prop_map(ColumnData::U16)
+                .boxed(),
+            6 => prop::collection::vec(any::<u32>(), len)
+                .prop_map(ColumnData::U32)
+                .boxed(),
+            7 => prop::collection::vec(any::<u64>(), len)
+                .prop_map(ColumnData::U64)
+                .boxed(),
+            8 => prop::collection::vec(
+                prop::num::f32::NORMAL | prop::num::f32::ZERO | prop::num::f32::SUBNORMAL,
+                len,
+            )
+            .prop_map(ColumnData::F32)
+            .boxed(),
+            _ => prop::collection::vec(prop::num::f64::NORMAL | prop::num::f64::ZERO, len)
+                .prop_map(ColumnData::F64)
+                .boxed(),
         };
-        data.prop_map(move |d| Column { name: name.clone(), count, data: d })
+        data.prop_map(move |d| Column {
+            name: name.clone(),
+            count,
+            data: d,
+        })
     })
 }
 
@@ -51,7 +98,12 @@ fn arb_table() -> impl Strategy<Value = PointTable> {
             for (i, c) in cols.iter_mut().enumerate() {
                 c.name = format!("{}{i}", c.name);
             }
-            PointTable { width: w, height: h, viewpoint: [1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0], columns: cols }
+            PointTable {
+                width: w,
+                height: h,
+                viewpoint: [1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0],
+                columns: cols,
+            }
         })
     })
 }
@@ -133,9 +185,17 @@ fn pcd_rs_reads_what_we_write() {
 fn we_read_what_pcd_rs_writes() {
     use pcd_rs::{DataKind, DynRecord, DynWriter, Field, Schema, ValueKind, WriterInit};
     let d = tempfile::tempdir().unwrap();
-    for (kind, enc) in [(DataKind::Ascii, "ascii"), (DataKind::Binary, "binary"), (DataKind::BinaryCompressed, "compressed")] {
+    for (kind, enc) in [
+        (DataKind::Ascii, "ascii"),
+        (DataKind::Binary, "binary"),
+        (DataKind::BinaryCompressed, "compressed"),
+    ] {
         let path = d.path().join(format!("{enc}.pcd"));
-        let schema = vec![("rcs", ValueKind::F32, 1), ("ids", ValueKind::U16, 2), ("x", ValueKind::F64, 1)];
+        let schema = vec![
+            ("rcs", ValueKind::F32, 1),
+            ("ids", ValueKind::U16, 2),
+            ("x", ValueKind::F64, 1),
+        ];
         let mut w: DynWriter<_> = WriterInit {
             width: 50,
             height: 1,
@@ -147,8 +207,12 @@ fn we_read_what_pcd_rs_writes() {
         .create(&path)
         .unwrap();
         for i in 0..50u16 {
-            w.push(&DynRecord(vec![Field::F32(vec![i as f32 * 0.5]), Field::U16(vec![i, 1000 - i]), Field::F64(vec![-(i as f64) / 3.0])]))
-                .unwrap();
+            w.push(&DynRecord(vec![
+                Field::F32(vec![i as f32 * 0.5]),
+                Field::U16(vec![i, 1000 - i]),
+                Field::F64(vec![-(i as f64) / 3.0]),
+            ]))
+            .unwrap();
         }
         w.finish().unwrap();
         let t = read_pcd(&path).unwrap();
@@ -176,14 +240,27 @@ fn organised_cloud_and_any_field_order() {
     assert_eq!((t.width, t.height, t.len()), (2, 2, 4));
     let (cloud, dropped) = RadarCloud::from_table(&t, NonFinite::Drop).unwrap();
     assert_eq!(dropped, 1);
-    assert_eq!(cloud.points[0], RadarPoint { xyz: [3.0, 4.0, 2.0], vrel: [7.0, 6.0, 5.0], rcs: 1.0 });
-    let e = RadarCloud::from_table(&t, NonFinite::Reject).unwrap_err().to_string();
+    assert_eq!(
+        cloud.points[0],
+        RadarPoint {
+            xyz: [3.0, 4.0, 2.0],
+            vrel: [7.0, 6.0, 5.0],
+            rcs: 1.0
+        }
+    );
+    let e = RadarCloud::from_table(&t, NonFinite::Reject)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("\"y\"") && e.contains("point 3"), "{e}");
 }
 
 #[test]
 fn doppler_is_radial_component() {
-    let p = RadarPoint { xyz: [3.0, 4.0, 0.0], vrel: [1.0, 0.0, 0.0], rcs: 0.0 };
+    let p = RadarPoint {
+        xyz: [3.0, 4.0, 0.0],
+        vrel: [1.0, 0.0, 0.0],
+        rcs: 0.0,
+    };
     assert!((p.doppler() - 0.6).abs() < 1e-6);
     assert_eq!(RadarPoint::default().doppler(), 0.0);
 }
@@ -201,7 +278,10 @@ fn err_of(bytes: &[u8]) -> String {
         Ok(t) => panic!("expected an error, decoded {} points", t.len()),
         Err(e) => e.to_string(),
     };
-    assert!(e.contains("RADAR_LEFT_FRONT_1.pcd"), "error does not name the file: {e}");
+    assert!(
+        e.contains("RADAR_LEFT_FRONT_1.pcd"),
+        "error does not name the file: {e}"
+    );
     e
 }
 
@@ -211,7 +291,10 @@ fn truncated_files_are_errors_naming_the_file() {
     for enc in ENCODINGS {
         let bytes = encode_pcd(&t, enc).unwrap();
         let e = err_of(&bytes[..bytes.len() - 11]);
-        assert!(e.contains("truncated") || e.contains("corrupt") || e.contains("ascii"), "{enc:?}: {e}");
+        assert!(
+            e.contains("truncated") || e.contains("corrupt") || e.contains("ascii"),
+            "{enc:?}: {e}"
+        );
         let e = err_of(&bytes[..40]);
         assert!(e.contains("truncated") || e.contains("header"), "{e}");
     }
@@ -221,7 +304,12 @@ fn truncated_files_are_errors_naming_the_file() {
 fn corrupt_lzf_stream_is_an_error() {
     let t = lidar_like(500);
     let mut bytes = encode_pcd(&t, DataEncoding::BinaryCompressed).unwrap();
-    let start = bytes.windows(22).position(|w| w == b"DATA binary_compressed").unwrap() + 23 + 8;
+    let start = bytes
+        .windows(22)
+        .position(|w| w == b"DATA binary_compressed")
+        .unwrap()
+        + 23
+        + 8;
     for b in &mut bytes[start..start + 64] {
         *b = 0xff;
     }
@@ -233,13 +321,19 @@ fn corrupt_lzf_stream_is_an_error() {
 fn header_errors() {
     let e = err_of(b"VERSION .7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2 3\n");
     assert!(e.contains("FIELDS has 3 names but SIZE has 2"), "{e}");
-    let e = err_of(b"VERSION .7\nFIELDS x\nSIZE 4\nTYPE F\nWIDTH 1\nPOINTS 1\nDATA binary_packed\n");
-    assert!(e.contains("unsupported DATA encoding \"binary_packed\""), "{e}");
+    let e =
+        err_of(b"VERSION .7\nFIELDS x\nSIZE 4\nTYPE F\nWIDTH 1\nPOINTS 1\nDATA binary_packed\n");
+    assert!(
+        e.contains("unsupported DATA encoding \"binary_packed\""),
+        "{e}"
+    );
     let e = err_of(b"VERSION .7\nFIELDS x\nSIZE 3\nTYPE F\nWIDTH 1\nPOINTS 1\nDATA ascii\n1\n");
     assert!(e.contains("unsupported TYPE F with SIZE 3"), "{e}");
-    let e = err_of(b"VERSION .7\nFIELDS x\nSIZE 4\nTYPE F\nWIDTH 2\nPOINTS 3\nDATA ascii\n1\n2\n3\n");
+    let e =
+        err_of(b"VERSION .7\nFIELDS x\nSIZE 4\nTYPE F\nWIDTH 2\nPOINTS 3\nDATA ascii\n1\n2\n3\n");
     assert!(e.contains("POINTS 3 differs"), "{e}");
-    let e = err_of(b"VERSION .7\nFIELDS x\nSIZE 4\nTYPE F\nWIDTH 2\nPOINTS 2\nDATA ascii\n1\nbanana\n");
+    let e =
+        err_of(b"VERSION .7\nFIELDS x\nSIZE 4\nTYPE F\nWIDTH 2\nPOINTS 2\nDATA ascii\n1\nbanana\n");
     assert!(e.contains("line 2") && e.contains("banana"), "{e}");
     let e = err_of(b"VERSION .7\nFIELDS x\nSIZE 4\nTYPE F\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2\n");
     assert!(e.contains("more than 1 values"), "{e}");
@@ -257,16 +351,26 @@ fn missing_fields_and_non_finite_lidar() {
     let t = PointTable::unorganized(1, vec![col("x", 1, ColumnData::F32(vec![1.0]))]);
     let bytes = encode_pcd(&t, DataEncoding::Binary).unwrap();
     let (_d, p) = write_tmp(&bytes);
-    let e = LidarCloud::read(&p, NonFinite::Reject).unwrap_err().to_string();
-    assert!(e.contains("RADAR_LEFT_FRONT_1.pcd") && e.contains("field \"y\" missing"), "{e}");
+    let e = LidarCloud::read(&p, NonFinite::Reject)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("RADAR_LEFT_FRONT_1.pcd") && e.contains("field \"y\" missing"),
+        "{e}"
+    );
     let mut t = lidar_like(10);
     if let ColumnData::F32(v) = &mut t.columns[2].data {
         v[4] = f32::INFINITY;
     }
     let bytes = encode_pcd(&t, DataEncoding::BinaryCompressed).unwrap();
     let (_d, p) = write_tmp(&bytes);
-    let e = LidarCloud::read(&p, NonFinite::Reject).unwrap_err().to_string();
-    assert!(e.contains("RADAR_LEFT_FRONT_1.pcd") && e.contains("\"z\" of point 4") && e.contains("inf"), "{e}");
+    let e = LidarCloud::read(&p, NonFinite::Reject)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("RADAR_LEFT_FRONT_1.pcd") && e.contains("\"z\" of point 4") && e.contains("inf"),
+        "{e}"
+    );
     let (c, dropped) = LidarCloud::read(&p, NonFinite::Drop).unwrap();
     assert_eq!((c.len(), dropped), (9, 1));
     assert_eq!(c.to_table().len(), 9);
@@ -274,6 +378,8 @@ fn missing_fields_and_non_finite_lidar() {
 
 #[test]
 fn missing_file_is_an_io_error_naming_it() {
-    let e = read_pcd(std::path::Path::new("/nonexistent/x.pcd")).unwrap_err().to_string();
+    let e = read_pcd(std::path::Path::new("/nonexistent/x.pcd"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("/nonexistent/x.pcd"), "{e}");
 }
