@@ -87,6 +87,7 @@ impl ColumnData {
     }
 
     /// Value `i` converted to f64 (exact for every kind but 64-bit integers above 2^53).
+    #[allow(clippy::unnecessary_cast)] // the macro expands over every column type, f64 included
     pub fn get_f64(&self, i: usize) -> f64 {
         for_each_column!(self, v => v[i] as f64)
     }

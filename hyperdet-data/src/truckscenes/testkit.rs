@@ -64,6 +64,9 @@ pub const LIDAR_PERIOD: i64 = 100_000;
 /// Keyframe period (2 Hz), us.
 pub const KEY_PERIOD: i64 = 500_000;
 
+/// A sensor mounting: x, y, z (metres, ego frame) and yaw (degrees).
+pub type Mount = (f64, f64, f64, f64);
+
 /// Mounting of each radar (x, y, z, yaw deg), TruckScenes-like: left/right x front/side/back.
 pub const RADAR_MOUNTS: [(f64, f64, f64, f64); 6] = [
     (6.0, 1.2, 0.8, 30.0),
@@ -110,7 +113,7 @@ pub fn scene_t0(s: usize) -> i64 {
 pub fn landmark(spec: &TinySpec, s: usize, i: usize) -> [f64; 3] {
     let span = spec.ego_speed * spec.keyframes_per_scene as f64 * 0.5 + 120.0;
     let u = (i as f64 * 0.618_033_988_75).fract();
-    let side = if i % 2 == 0 { 1.0 } else { -1.0 };
+    let side = if i.is_multiple_of(2) { 1.0 } else { -1.0 };
     [
         ORIGIN[0] + 1000.0 * s as f64 - 60.0 + u * span,
         ORIGIN[1] + side * (4.0 + (i % 7) as f64 * 3.0),
@@ -185,7 +188,7 @@ pub fn write_tiny(root: &Path, spec: &TinySpec) -> Result<Tables, DatasetError> 
             index: Some(i as i64),
         });
     }
-    let mut sensors: Vec<(&str, &str, (f64, f64, f64, f64))> = Vec::new();
+    let mut sensors: Vec<(&str, &str, Mount)> = Vec::new();
     for (k, ch) in RADAR_CHANNELS.iter().enumerate() {
         sensors.push((ch, "radar", RADAR_MOUNTS[k]));
     }
