@@ -9,10 +9,18 @@
 //! Bad input never panics: every failure is a typed error naming the file, table, field or token.
 
 pub mod atomic;
+pub mod box_index;
+pub mod cloud;
+pub mod cloud_file;
 pub mod dataset;
 pub mod error;
 pub mod geometry;
+pub mod ground;
+pub mod metrics;
 pub mod pcd;
+pub mod refine;
+pub mod stats;
+pub mod synth;
 pub mod truckscenes;
 
 pub use dataset::{Dataset, Frame, FrameOptions};

@@ -4,4 +4,8 @@
 //! and the `hyperdet` command-line interface. Only this crate reads config files, prints
 //! progress or picks a backend.
 
+pub mod eval_cmd;
 pub mod info;
+pub mod refine_cmd;
+pub mod stats_cmd;
+pub mod synth_cmd;

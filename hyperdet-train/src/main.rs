@@ -28,6 +28,25 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write the synthetic world (TruckScenes format): `--preset smoke|mini|FILE.toml --out DIR`.
+    Synth(hyperdet_train::synth_cmd::SynthArgs),
+    /// Realism statistics of a TruckScenes-format dataset beside the real-data figures.
+    Stats(hyperdet_train::stats_cmd::StatsArgs),
+    /// Refine radar (accumulate, validate, compensate) and build pseudo-radar targets for every keyframe into a cache.
+    Refine(hyperdet_train::refine_cmd::RefineArgs),
+    /// Input quality (paper Table 2): accumulated vs +validation vs +compensation.
+    Quality(hyperdet_train::refine_cmd::QualityArgs),
+    /// Score a detection submission: `--data ROOT --split S --results FILE --protocol truckscenes-50m|truckscenes|omnihd [--json] [--out FILE]`.
+    Eval(hyperdet_train::eval_cmd::EvalArgs),
+    /// Benchmarks of the hot paths.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Milliseconds per keyframe of each refinement step, ground removal and targets (one thread).
+    Refine(hyperdet_train::refine_cmd::BenchRefineArgs),
 }
 
 fn main() -> Result<()> {
@@ -53,6 +72,14 @@ fn main() -> Result<()> {
             } else {
                 print!("{}", hyperdet_train::info::render(&info));
             }
+        }
+        Command::Synth(a) => hyperdet_train::synth_cmd::main(&a)?,
+        Command::Eval(a) => hyperdet_train::eval_cmd::main(&a)?,
+        Command::Stats(a) => hyperdet_train::stats_cmd::main(&a)?,
+        Command::Refine(a) => hyperdet_train::refine_cmd::refine_main(&a)?,
+        Command::Quality(a) => hyperdet_train::refine_cmd::quality_main(&a)?,
+        Command::Bench(BenchCommand::Refine(a)) => {
+            hyperdet_train::refine_cmd::bench_refine_main(&a)?
         }
     }
     Ok(())

@@ -47,10 +47,7 @@ impl MetricData {
     /// Index of the last recall point with a non-zero confidence (0 when there is none): the
     /// highest recall reached.
     pub fn max_recall_ind(&self) -> usize {
-        self.confidence
-            .iter()
-            .rposition(|&c| c != 0.0)
-            .unwrap_or(0)
+        self.confidence.iter().rposition(|&c| c != 0.0).unwrap_or(0)
     }
 }
 
@@ -127,7 +124,11 @@ impl<'a> Prepared<'a> {
         if npos == 0 {
             return MetricData::no_predictions();
         }
-        let period = if self.half_period[class] { PI } else { 2.0 * PI };
+        let period = if self.half_period[class] {
+            PI
+        } else {
+            2.0 * PI
+        };
         let cands = &self.gt_of_class[class];
         let mut taken: Vec<Vec<bool>> = cands.iter().map(|v| vec![false; v.len()]).collect();
         let preds = &self.preds[class];
@@ -240,7 +241,13 @@ mod tests {
     use super::*;
 
     fn gt(s: &str, x: f64, class: &str) -> EvalBox {
-        let mut b = EvalBox::new(s, [x, 0.0, 0.0], [2.0, 4.0, 1.5], [1.0, 0.0, 0.0, 0.0], class);
+        let mut b = EvalBox::new(
+            s,
+            [x, 0.0, 0.0],
+            [2.0, 4.0, 1.5],
+            [1.0, 0.0, 0.0, 0.0],
+            class,
+        );
         b.attribute_name = "vehicle.moving".into();
         b
     }
@@ -264,18 +271,29 @@ mod tests {
         let mut g = EvalBoxes::new();
         g.add_boxes("a", [gt("a", 0.0, "car")]);
         let mut p = EvalBoxes::new();
-        p.add_boxes("a", [pred("a", 0.1, 0.5, "car"), pred("a", 0.9, 0.5, "car")]);
+        p.add_boxes(
+            "a",
+            [pred("a", 0.1, 0.5, "car"), pred("a", 0.9, 0.5, "car")],
+        );
         let cfg = single_class_cfg();
         let prep = Prepared::new(&g, &p, &cfg);
         assert_eq!(prep.order[0], vec![1, 0]);
         let md = prep.accumulate(0, 2.0);
-        // Recall reaches 1 with the first visited box: precision 1 everywhere, the matched
-        // translation error is that of the later box (0.9).
-        assert!(md.precision.iter().all(|&v| v == 1.0));
+        // Recall reaches 1 with the first visited box and stays there with the second (a FP):
+        // recall 1 repeats, so np.interp takes its last value at recall 1 (precision 0.5) and
+        // the first one's (1) below it. The matched translation error is the later box's (0.9).
+        // Values confirmed with truckscenes-devkit 1.2.0's `accumulate` on the same boxes.
+        assert!(md.precision[..100].iter().all(|&v| v == 1.0));
+        assert_eq!(md.precision[100], 0.5);
+        // AP = (89 * 0.9 + 0.4) / 90 / 0.9 = 80.5 / 81.
+        assert!((calc_ap(&md, 0.1, 0.1) - 80.5 / 81.0).abs() < 1e-12);
         assert!((calc_tp(&md, 0.1, TpMetric::Translation) - 0.9).abs() < 1e-12);
         // -0.0 and 0.0 tie as in Python.
         let mut p2 = EvalBoxes::new();
-        p2.add_boxes("a", [pred("a", 0.1, 0.0, "car"), pred("a", 0.9, -0.0, "car")]);
+        p2.add_boxes(
+            "a",
+            [pred("a", 0.1, 0.0, "car"), pred("a", 0.9, -0.0, "car")],
+        );
         assert_eq!(Prepared::new(&g, &p2, &cfg).order[0], vec![1, 0]);
     }
 
@@ -307,16 +325,22 @@ mod tests {
         p.add_boxes("a", [pred("a", 0.3, 0.8, "car")]);
         let cfg = single_class_cfg();
         let md = Prepared::new(&g, &p, &cfg).accumulate(0, 0.5);
-        assert_eq!(calc_ap(&md, 0.1, 0.1), 1.0);
+        // 90 values of 0.9 through NumPy's pairwise mean, over 0.9: 1.0000000000000004 in the
+        // devkit too (`np.mean(np.full(90, 0.9)) / 0.9`).
+        assert_eq!(calc_ap(&md, 0.1, 0.1), 1.0000000000000004);
         assert!((calc_tp(&md, 0.1, TpMetric::Translation) - 0.3).abs() < 1e-15);
         assert_eq!(calc_tp(&md, 0.1, TpMetric::Scale), 0.0);
         assert_eq!(calc_tp(&md, 0.1, TpMetric::Attribute), 0.0);
         assert!(md.confidence.iter().all(|&c| c == 0.8));
-        // A false positive scored higher halves the precision at every recall point.
+        // A false positive scored higher: precision 0 at recall 0 (the FP alone), 1/2 at
+        // recall 1, linear in between (np.interp), so p(r) = r / 2 and
+        // AP = sum_{i=21}^{100} (i / 200 - 0.1) / 81 = 16.2 / 81 = 0.2 (devkit: 0.19999999999999998).
         p.add_boxes("a", [pred("a", 30.0, 0.9, "car")]);
         let md = Prepared::new(&g, &p, &cfg).accumulate(0, 0.5);
-        assert!(md.precision.iter().all(|&v| v == 0.5));
-        assert!((calc_ap(&md, 0.1, 0.1) - 0.4 / 0.9).abs() < 1e-15);
+        for (i, &v) in md.precision.iter().enumerate() {
+            assert!((v - i as f64 / 200.0).abs() < 1e-15, "{i}: {v}");
+        }
+        assert!((calc_ap(&md, 0.1, 0.1) - 0.2).abs() < 1e-15);
     }
 
     #[test]

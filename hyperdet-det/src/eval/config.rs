@@ -267,11 +267,17 @@ impl DetectionConfig {
         if !self.dist_ths.contains(&self.dist_th_tp) {
             return bad(
                 "dist_th_tp",
-                format!("{} is not one of dist_ths {:?}", self.dist_th_tp, self.dist_ths),
+                format!(
+                    "{} is not one of dist_ths {:?}",
+                    self.dist_th_tp, self.dist_ths
+                ),
             );
         }
         if !(0.0..=1.0).contains(&self.min_recall) {
-            return bad("min_recall", format!("{} is not in [0, 1]", self.min_recall));
+            return bad(
+                "min_recall",
+                format!("{} is not in [0, 1]", self.min_recall),
+            );
         }
         if !(self.min_precision >= 0.0 && self.min_precision < 1.0) {
             return bad(
@@ -327,7 +333,11 @@ mod tests {
         assert!(c.is_excluded("traffic_cone", TpMetric::Orientation));
         assert!(!c.is_excluded("traffic_sign", TpMetric::Orientation));
         let f = DetectionConfig::truckscenes_within_50m();
-        assert!(f.class_range.iter().all(|(_, r)| *r == ClassRange::Radius(50.0)));
+        assert!(
+            f.class_range
+                .iter()
+                .all(|(_, r)| *r == ClassRange::Radius(50.0))
+        );
         let o = DetectionConfig::omnihd();
         o.validate().unwrap();
         assert_eq!(o.tp_metrics.len(), 4);
@@ -340,7 +350,10 @@ mod tests {
     fn config_round_trips_through_json_in_order() {
         let c = DetectionConfig::truckscenes_cvpr_2024();
         let s = serde_json::to_string(&c).unwrap();
-        assert!(s.starts_with(r#"{"class_range":{"car":150.0,"truck":150.0"#), "{s}");
+        assert!(
+            s.starts_with(r#"{"class_range":{"car":150.0,"truck":150.0"#),
+            "{s}"
+        );
         let back: DetectionConfig = serde_json::from_str(&s).unwrap();
         assert_eq!(back, c);
         let o = serde_json::to_string(&DetectionConfig::omnihd()).unwrap();
@@ -355,6 +368,11 @@ mod tests {
         assert!(e.contains("dist_th_tp"), "{e}");
         let mut c = DetectionConfig::truckscenes_cvpr_2024();
         c.min_precision = 1.0;
-        assert!(c.validate().unwrap_err().to_string().contains("min_precision"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("min_precision")
+        );
     }
 }

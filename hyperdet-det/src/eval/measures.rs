@@ -152,7 +152,10 @@ mod tests {
         assert!(yaw_diff(&g, &p, PI) < 1e-12);
         assert!((quaternion_yaw(g.rotation) - 0.1).abs() < 1e-15);
         // Non-unit quaternions are normalised first; a zero quaternion gives yaw 0.
-        assert!((quaternion_yaw([2.0 * 0.3f64.cos(), 0.0, 0.0, 2.0 * 0.3f64.sin()]) - 0.6).abs() < 1e-12);
+        assert!(
+            (quaternion_yaw([2.0 * 0.3f64.cos(), 0.0, 0.0, 2.0 * 0.3f64.sin()]) - 0.6).abs()
+                < 1e-12
+        );
         assert_eq!(quaternion_yaw([0.0; 4]), 0.0);
     }
 
@@ -175,7 +178,17 @@ mod tests {
         assert!(!devkit_point_in_box(c, [2.0, 4.0, 2.0], q, at(2.01)));
         // Axis-aligned face exactly on the boundary counts as inside.
         let id = [1.0, 0.0, 0.0, 0.0];
-        assert!(devkit_point_in_box([0.0; 3], [2.0, 4.0, 2.0], id, [2.0, 1.0, 1.0]));
-        assert!(!devkit_point_in_box([0.0; 3], [2.0, 4.0, 2.0], id, [0.0, 0.0, 1.5]));
+        assert!(devkit_point_in_box(
+            [0.0; 3],
+            [2.0, 4.0, 2.0],
+            id,
+            [2.0, 1.0, 1.0]
+        ));
+        assert!(!devkit_point_in_box(
+            [0.0; 3],
+            [2.0, 4.0, 2.0],
+            id,
+            [0.0, 0.0, 1.5]
+        ));
     }
 }

@@ -267,7 +267,9 @@ mod tests {
         assert_eq!(sum(&a[..90]), 4095.0);
         assert_eq!(sum(&a), 45150.0);
         // The blocked order differs from a left fold; expected values from NumPy 2.4.6.
-        let b: Vec<f64> = (0..300).map(|i| 0.1 * (i % 7) as f64 + 1e-3 * i as f64).collect();
+        let b: Vec<f64> = (0..300)
+            .map(|i| 0.1 * (i % 7) as f64 + 1e-3 * i as f64)
+            .collect();
         assert_eq!(b[..90].iter().fold(0.0, |s, v| s + v), 30.705000000000002);
         assert_eq!(sum(&b[..90]), 30.705);
         assert_eq!(sum(&b), 134.55);
@@ -279,7 +281,10 @@ mod tests {
     fn nan_aware_means() {
         assert_eq!(nanmean(&[1.0, f64::NAN, 3.0]), 2.0);
         assert!(nanmean(&[f64::NAN, f64::NAN]).is_nan());
-        assert_eq!(cummean(&[f64::NAN, 2.0, f64::NAN, 4.0]), vec![0.0, 2.0, 2.0, 3.0]);
+        assert_eq!(
+            cummean(&[f64::NAN, 2.0, f64::NAN, 4.0]),
+            vec![0.0, 2.0, 2.0, 3.0]
+        );
         assert_eq!(cummean(&[f64::NAN, f64::NAN]), vec![1.0, 1.0]);
     }
 

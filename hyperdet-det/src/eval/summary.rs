@@ -2,8 +2,9 @@
 //! and the composite score (the devkit's `DetectionMetrics`), as JSON and as a readable table.
 //!
 //! JSON has the devkit's `metrics_summary.json` shape (`label_aps`, `mean_dist_aps`, `mean_ap`,
-//! `label_tp_errors`, `tp_errors`, `tp_scores`, the score, `eval_time`, `cfg`) with keys in
-//! configuration order; NaN, which JSON cannot hold, is written as `null`.
+//! `label_tp_errors`, `tp_errors`, `tp_scores`, the score under the devkit's key (`nd_score`
+//! or `NOS`) and as `score` beside `score_name`, `eval_time`, `cfg`) with keys in configuration
+//! order; NaN, which JSON cannot hold, is written as `null`.
 
 use super::accumulate::{MetricData, calc_ap, calc_tp};
 use super::config::{DetectionConfig, TpMetric};
@@ -145,6 +146,16 @@ impl Summary {
         self.tp_errors.iter().find(|e| e.0 == metric).map(|e| e.1)
     }
 
+    /// The key under which the devkit's `metrics_summary.json` holds the composite score:
+    /// `nd_score` (TruckScenes, NDS) or `NOS` (the OmniHD devkit's name for ODS).
+    pub fn devkit_score_key(&self) -> Option<&'static str> {
+        match self.score_name.as_str() {
+            "NDS" => Some("nd_score"),
+            "ODS" => Some("NOS"),
+            _ => None,
+        }
+    }
+
     /// The summary as pretty JSON (NaN as `null`).
     pub fn to_json_pretty(&self) -> String {
         serde_json::to_string_pretty(self).expect("a summary always serialises")
@@ -227,7 +238,7 @@ impl Serialize for Summary {
             .collect();
         let tp_errors = metric_map(&self.tp_errors);
         let tp_scores = metric_map(&self.tp_scores);
-        let mut m = s.serialize_map(Some(11))?;
+        let mut m = s.serialize_map(None)?;
         m.serialize_entry("label_aps", &Ordered(&label_aps))?;
         m.serialize_entry("mean_dist_aps", &Ordered(&mean_dist_aps))?;
         m.serialize_entry("mean_ap", &self.mean_ap)?;
@@ -236,6 +247,9 @@ impl Serialize for Summary {
         m.serialize_entry("tp_scores", &Ordered(&tp_scores))?;
         m.serialize_entry("score_name", &self.score_name)?;
         m.serialize_entry("score", &self.score)?;
+        if let Some(key) = self.devkit_score_key() {
+            m.serialize_entry(key, &self.score)?;
+        }
         m.serialize_entry("eval_time", &self.eval_time_s)?;
         m.serialize_entry("cfg", &self.cfg)?;
         m.end()

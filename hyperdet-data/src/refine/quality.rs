@@ -1,0 +1,163 @@
+//! Input-quality metrics of a radar cloud against the keyframe's LiDAR and boxes (paper
+//! Table 2, ALGORITHMS.md section 8):
+//! - unsupported ratio: the share of radar returns with no LiDAR point within `delta`;
+//! - radar-LiDAR F-score at `delta`: precision = returns with a LiDAR point within `delta`,
+//!   recall = LiDAR points with a return within `delta`, harmonic mean;
+//! - FG/Box: mean number of returns inside a GT box;
+//! - FG ratio: the share of returns inside GT boxes.
+//!
+//! Conventions (ours; the paper does not state them): counts are pooled over all frames
+//! before dividing; the LiDAR is every keyframe LiDAR point within `max_range` of the ego
+//! (ground included); boxes are those the evaluator keeps (detection class, at least one LiDAR
+//! or radar point) within `max_range`; returns are counted within `max_range` too.
+
+use crate::box_index::BoxIndex;
+use crate::cloud::{HyperCloud, Origin};
+use crate::dataset::Frame;
+use crate::metrics::PointIndex;
+
+/// Parameters of the input-quality metrics.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QualityConfig {
+    /// Support distance, metres.
+    pub delta: f32,
+    /// Range from the ego considered, metres (the paper's evaluation range, 50 m).
+    pub max_range: f32,
+}
+
+impl Default for QualityConfig {
+    fn default() -> Self {
+        Self {
+            delta: 1.0,
+            max_range: 50.0,
+        }
+    }
+}
+
+/// Counts of one frame (or pooled over many).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct QualityCounts {
+    pub returns: usize,
+    pub supported_returns: usize,
+    pub lidar_points: usize,
+    pub covered_lidar_points: usize,
+    pub boxes: usize,
+    pub returns_in_boxes: usize,
+    /// Sum over boxes of the returns inside each (a return in two boxes counts twice).
+    pub box_return_sum: usize,
+}
+
+impl std::ops::AddAssign for QualityCounts {
+    fn add_assign(&mut self, o: Self) {
+        self.returns += o.returns;
+        self.supported_returns += o.supported_returns;
+        self.lidar_points += o.lidar_points;
+        self.covered_lidar_points += o.covered_lidar_points;
+        self.boxes += o.boxes;
+        self.returns_in_boxes += o.returns_in_boxes;
+        self.box_return_sum += o.box_return_sum;
+    }
+}
+
+/// The four figures of Table 2.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct Quality {
+    pub unsupported_ratio: f64,
+    pub f_score: f64,
+    pub fg_per_box: f64,
+    pub fg_ratio: f64,
+}
+
+fn ratio(a: usize, b: usize) -> f64 {
+    if b == 0 { 0.0 } else { a as f64 / b as f64 }
+}
+
+impl QualityCounts {
+    pub fn quality(&self) -> Quality {
+        let p = ratio(self.supported_returns, self.returns);
+        let r = ratio(self.covered_lidar_points, self.lidar_points);
+        Quality {
+            unsupported_ratio: if self.returns == 0 { 0.0 } else { 1.0 - p },
+            f_score: if p + r > 0.0 {
+                2.0 * p * r / (p + r)
+            } else {
+                0.0
+            },
+            fg_per_box: ratio(self.box_return_sum, self.boxes),
+            fg_ratio: ratio(self.returns_in_boxes, self.returns),
+        }
+    }
+}
+
+fn within(p: &[f32; 3], r: f32) -> bool {
+    p[0] * p[0] + p[1] * p[1] <= r * r
+}
+
+/// The keyframe LiDAR within range, in the ego frame.
+pub fn lidar_in_range(frame: &Frame, max_range: f32) -> Vec<[f32; 3]> {
+    let mut out = Vec::new();
+    for s in &frame.lidar {
+        let m = super::accumulate::affine_f32(&s.meta.key_from_sensor(&frame.global_from_ego));
+        out.extend(
+            s.cloud
+                .xyz
+                .iter()
+                .map(|p| super::accumulate::apply(&m, *p))
+                .filter(|p| within(p, max_range)),
+        );
+    }
+    out
+}
+
+/// Counts for one frame's measured returns (pseudo and generated points are ignored) against
+/// its LiDAR (`lidar`, from [`lidar_in_range`]) and annotations.
+pub fn frame_counts(
+    frame: &Frame,
+    cloud: &HyperCloud,
+    lidar: &[[f32; 3]],
+    cfg: &QualityConfig,
+) -> QualityCounts {
+    let radar: Vec<[f32; 3]> = cloud
+        .points
+        .iter()
+        .filter(|p| p.origin == Origin::Measured && within(&p.xyz, cfg.max_range))
+        .map(|p| p.xyz)
+        .collect();
+    let lidar_index = PointIndex::new(lidar);
+    let radar_index = PointIndex::new(&radar);
+    let d2 = cfg.delta * cfg.delta;
+    let near =
+        |idx: &PointIndex, p: &[f32; 3]| idx.nearest(*p).is_some_and(|(_, dist2)| dist2 <= d2);
+    let supported = radar.iter().filter(|p| near(&lidar_index, p)).count();
+    let covered = lidar.iter().filter(|p| near(&radar_index, p)).count();
+    let boxes: Vec<_> = frame
+        .annotations
+        .iter()
+        .filter(|a| {
+            a.class.is_some()
+                && a.num_lidar_pts + a.num_radar_pts > 0
+                && a.box_ego.center.x.hypot(a.box_ego.center.y) <= f64::from(cfg.max_range)
+        })
+        .map(|a| a.box_ego)
+        .collect();
+    let n_boxes = boxes.len();
+    let index = BoxIndex::new(boxes);
+    let mut in_boxes = 0;
+    let mut sum = 0;
+    for p in &radar {
+        let mut n = 0;
+        index.for_each_containing(p.map(f64::from), |_| n += 1);
+        sum += n;
+        in_boxes += usize::from(n > 0);
+    }
+    QualityCounts {
+        returns: radar.len(),
+        supported_returns: supported,
+        lidar_points: lidar.len(),
+        covered_lidar_points: covered,
+        boxes: n_boxes,
+        returns_in_boxes: in_boxes,
+        box_return_sum: sum,
+    }
+}

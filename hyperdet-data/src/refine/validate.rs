@@ -1,0 +1,210 @@
+//! Cross-sensor validation (paper Sec. 3.3; the rule is our reading of the missing appendix,
+//! ALGORITHMS.md section 1). A return p of radar i is kept when
+//! (a) p lies inside the field of view of some other radar j and a return of radar j (any sweep
+//!     of the window) lies within `tau_d` of p, or
+//! (b) at least `k` other returns of radar i's own stream lie within `radius` of p.
+//! Returns in no other radar's field of view can only pass by (b). Clutter, ghosts and false
+//! alarms seen by one radar alone fail both; a dense object seen by one radar passes (b).
+
+use super::grid::XyGrid;
+use crate::cloud::HyperCloud;
+use crate::geometry::Pose;
+
+/// A radar's field of view as used by the validation test.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FovConfig {
+    /// Full horizontal opening, degrees (ARS 548: 100).
+    pub azimuth_deg: f64,
+    /// Full horizontal opening of the channels in `rear_channels`, degrees. TruckScenes' rear
+    /// radars see 120 deg; the paper restricts them to 100 deg for validation (Sec. 3.3).
+    pub rear_azimuth_deg: f64,
+    pub rear_channels: Vec<String>,
+    /// Full vertical opening, degrees (ARS 548: 28).
+    pub elevation_deg: f64,
+    /// Maximum range, metres.
+    pub max_range: f64,
+}
+
+impl Default for FovConfig {
+    fn default() -> Self {
+        Self {
+            azimuth_deg: 100.0,
+            rear_azimuth_deg: 100.0,
+            rear_channels: vec!["RADAR_LEFT_BACK".into(), "RADAR_RIGHT_BACK".into()],
+            elevation_deg: 28.0,
+            max_range: 190.0,
+        }
+    }
+}
+
+/// Parameters of cross-sensor validation (defaults: paper Sec. 3.3).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ValidateConfig {
+    /// Cross-sensor support distance tau_d, metres (paper: 10).
+    pub tau_d: f32,
+    /// Self-support radius r, metres (paper: 1).
+    pub radius: f32,
+    /// Self-support count k (paper: 3).
+    pub k: usize,
+    pub fov: FovConfig,
+}
+
+impl Default for ValidateConfig {
+    fn default() -> Self {
+        Self {
+            tau_d: 10.0,
+            radius: 1.0,
+            k: 3,
+            fov: FovConfig::default(),
+        }
+    }
+}
+
+impl ValidateConfig {
+    /// Checks the values; the error names the key.
+    pub fn check(&self) -> Result<(), String> {
+        let pos = |v: f64, k: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("validate.{k} must be a positive number, got {v}"))
+            }
+        };
+        pos(f64::from(self.tau_d), "tau_d")?;
+        pos(f64::from(self.radius), "radius")?;
+        pos(self.fov.max_range, "fov.max_range")?;
+        for (v, k) in [
+            (self.fov.azimuth_deg, "fov.azimuth_deg"),
+            (self.fov.rear_azimuth_deg, "fov.rear_azimuth_deg"),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 360.0) {
+                return Err(format!("validate.{k} must be in (0, 360], got {v}"));
+            }
+        }
+        let e = self.fov.elevation_deg;
+        if !(e.is_finite() && e > 0.0 && e < 180.0) {
+            return Err(format!(
+                "validate.fov.elevation_deg must be in (0, 180), got {e}"
+            ));
+        }
+        if self.k == 0 {
+            return Err("validate.k must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// What validation did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct ValidateStats {
+    pub input: usize,
+    /// Kept by cross-sensor support (a).
+    pub cross_supported: usize,
+    /// Kept by self support (b) only.
+    pub self_supported: usize,
+    pub removed: usize,
+}
+
+/// One radar's field of view in the keyframe frame, tested without trigonometry:
+/// `|azimuth| <= a` as `q_x >= cos(a) h` (h the horizontal range), `|elevation| <= e` as
+/// `|q_z| <= tan(e) h`.
+struct Fov {
+    sensor_from_key: [[f32; 4]; 3],
+    cos_half_az: f32,
+    tan_half_el: f32,
+    max_range2: f32,
+}
+
+impl Fov {
+    fn contains(&self, p: [f32; 3]) -> bool {
+        let q = super::accumulate::apply(&self.sensor_from_key, p);
+        let h2 = q[0] * q[0] + q[1] * q[1];
+        if h2 + q[2] * q[2] > self.max_range2 {
+            return false;
+        }
+        let h = h2.sqrt();
+        q[0] >= self.cos_half_az * h && q[2].abs() <= self.tan_half_el * h
+    }
+}
+
+/// The keep mask of cross-sensor validation over an accumulated cloud.
+pub fn validate(cloud: &HyperCloud, cfg: &ValidateConfig) -> (Vec<bool>, ValidateStats) {
+    let n_ch = cloud.channels.len();
+    let xyz = cloud.xyz();
+    let channel_of: Vec<usize> = cloud
+        .points
+        .iter()
+        .map(|p| cloud.sweeps[p.sweep as usize].channel as usize)
+        .collect();
+    // Per channel: its points, their global indices, and its field of view at the newest sweep.
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); n_ch];
+    for (i, &c) in channel_of.iter().enumerate() {
+        members[c].push(i as u32);
+    }
+    let fovs: Vec<Option<Fov>> = (0..n_ch)
+        .map(|c| {
+            let newest = cloud
+                .sweeps
+                .iter()
+                .filter(|s| s.channel as usize == c)
+                .min_by(|a, b| a.dt.total_cmp(&b.dt))?;
+            let rear = cfg.fov.rear_channels.contains(&cloud.channels[c]);
+            let az = if rear {
+                cfg.fov.rear_azimuth_deg
+            } else {
+                cfg.fov.azimuth_deg
+            };
+            Some(Fov {
+                sensor_from_key: super::accumulate::affine_f32(&Pose::inverse(
+                    &newest.key_from_sensor,
+                )),
+                cos_half_az: (az * 0.5).to_radians().cos() as f32,
+                tan_half_el: (cfg.fov.elevation_deg * 0.5).to_radians().tan() as f32,
+                max_range2: (cfg.fov.max_range * cfg.fov.max_range) as f32,
+            })
+        })
+        .collect();
+    let local: Vec<Vec<[f32; 3]>> = members
+        .iter()
+        .map(|m| m.iter().map(|&i| xyz[i as usize]).collect())
+        .collect();
+    let near_grids: Vec<XyGrid> = local.iter().map(|p| XyGrid::new(p, cfg.radius)).collect();
+    let far_grids: Vec<XyGrid> = local.iter().map(|p| XyGrid::new(p, cfg.tau_d)).collect();
+    // Index of each point within its channel's list.
+    let mut local_index = vec![0u32; xyz.len()];
+    for m in &members {
+        for (li, &gi) in m.iter().enumerate() {
+            local_index[gi as usize] = li as u32;
+        }
+    }
+    let mut stats = ValidateStats {
+        input: xyz.len(),
+        ..Default::default()
+    };
+    let keep: Vec<bool> = (0..xyz.len())
+        .map(|i| {
+            let p = xyz[i];
+            let c = channel_of[i];
+            let cross = (0..n_ch).any(|j| {
+                j != c
+                    && fovs[j].as_ref().is_some_and(|f| f.contains(p))
+                    && far_grids[j].any_within(p, cfg.tau_d)
+            });
+            if cross {
+                stats.cross_supported += 1;
+                return true;
+            }
+            let own = near_grids[c].count_within(p, cfg.radius, Some(local_index[i]), cfg.k);
+            if own >= cfg.k {
+                stats.self_supported += 1;
+                true
+            } else {
+                stats.removed += 1;
+                false
+            }
+        })
+        .collect();
+    (keep, stats)
+}

@@ -1,0 +1,642 @@
+//! Statistics of any TruckScenes-format dataset, real or synthetic: the "Realism targets" of
+//! SYNTH.md, with the real TruckScenes v1.2-mini figures of FORMATS.md section 1 alongside
+//! ([`REFERENCE`]).
+//!
+//! Definitions (all computed from the point files, not from the annotation tables):
+//! - *returns per sensor per sweep*: over every radar `sample_data` (keyframes and sweeps);
+//!   *per sweep over all sensors* is that times the number of radar channels.
+//! - *range*: distance of a return from its radar, over the same sweeps; histogram in 5 m bins.
+//! - *returns inside boxes*: over each keyframe's radar keyframe readings (one per radar), the
+//!   share of returns that lie in at least one annotated box; likewise for LiDAR over the
+//!   keyframe LiDAR readings. A point is taken to the global frame with its own reading's ego
+//!   pose and calibration and tested against the global boxes.
+//! - *returns per box*: points of the six radar keyframe readings inside the box, summed over
+//!   radars (the definition of `num_radar_pts`), i.e. one sweep per radar at the keyframe.
+//! - *box range band*: BEV distance of the box centre from the ego pose of the reference
+//!   channel's (`LIDAR_LEFT`) keyframe, as the evaluation measures it; bands 0-50, 50-100,
+//!   100-150 m. Medians per class take the boxes within 50 m, boxes without returns included
+//!   (numpy's median: the mean of the two middle values for an even count).
+
+use crate::box_index::BoxIndex;
+use crate::dataset::Dataset;
+use crate::error::DatasetError;
+use crate::geometry::{Box3, pose_from, quat_wxyz, yaw_of};
+use crate::pcd::{LidarCloud, NonFinite, RadarCloud};
+use crate::truckscenes::REFERENCE_CHANNEL;
+use crate::truckscenes::categories::category_to_detection_name;
+use nalgebra::Point3;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap, HashSet};
+
+/// Width of a range-histogram bin, metres.
+pub const RANGE_BIN_M: f64 = 5.0;
+/// Classes whose median returns per box are reported.
+pub const MEDIAN_CLASSES: [&str; 6] = ["car", "truck", "trailer", "bus", "pedestrian", "bicycle"];
+
+/// What to compute over.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StatsOptions {
+    /// Only the scenes of this split.
+    pub split: Option<String>,
+    /// At most this many scenes (in table order, after the split filter).
+    pub max_scenes: Option<usize>,
+}
+
+/// Shares of boxes with at least one radar return, by range band.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct BandShares {
+    pub all: f64,
+    pub r0_50: f64,
+    pub r50_100: f64,
+    pub r100_150: f64,
+    /// Number of boxes in each band (all, 0-50, 50-100, 100-150).
+    pub boxes: [usize; 4],
+}
+
+/// Returns per box of one class within 50 m.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ClassReturns {
+    pub boxes: usize,
+    pub median: f64,
+    pub mean: f64,
+    pub share_with_return: f64,
+}
+
+/// The statistics of a dataset.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct DatasetStats {
+    pub root: String,
+    pub version: String,
+    pub scenes: usize,
+    pub keyframes: usize,
+    pub radar_channels: usize,
+    pub radar_sweeps: usize,
+    pub radar_returns: u64,
+    pub returns_per_sensor_per_sweep: f64,
+    pub returns_per_sweep_all_sensors: f64,
+    pub returns_per_channel_per_sweep: BTreeMap<String, f64>,
+    /// Returns per 5 m range bin, from 0 m.
+    pub range_histogram: Vec<u64>,
+    pub range_share_under_50m: f64,
+    pub range_share_under_100m: f64,
+    pub range_share_under_150m: f64,
+    pub range_median_m: f64,
+    pub range_max_m: f64,
+    pub radar_share_inside_boxes: f64,
+    pub lidar_share_inside_boxes: f64,
+    pub lidar_points_per_keyframe: f64,
+    pub lidar_share_under_50m: f64,
+    pub boxes_per_keyframe: f64,
+    pub boxes_with_radar_return: BandShares,
+    /// Detection class -> returns per box within 50 m.
+    pub returns_per_box_within_50m: BTreeMap<String, ClassReturns>,
+}
+
+/// The real-data figures (TruckScenes v1.2-mini, FORMATS.md section 1; the share of radar
+/// returns inside boxes from the paper: "fewer than 2 %"; LiDAR "~10 %").
+pub const REFERENCE: &[(&str, f64)] = &[
+    ("returns_per_sensor_per_sweep", 500.0),
+    ("returns_per_sweep_all_sensors", 2900.0),
+    ("range_median_m", 75.0),
+    ("range_share_under_50m", 0.33),
+    ("range_share_under_100m", 0.71),
+    ("range_share_under_150m", 0.92),
+    ("range_max_m", 190.0),
+    ("radar_share_inside_boxes", 0.02),
+    ("lidar_share_inside_boxes", 0.10),
+    ("lidar_points_per_keyframe", 240_000.0),
+    ("lidar_share_under_50m", 0.90),
+    ("boxes_per_keyframe", 64.0),
+    ("boxes_with_radar_return.all", 0.47),
+    ("boxes_with_radar_return.0-50m", 0.66),
+    ("boxes_with_radar_return.50-100m", 0.42),
+    ("boxes_with_radar_return.100-150m", 0.27),
+    ("median_returns_per_box_50m.car", 2.0),
+    ("median_returns_per_box_50m.truck", 9.0),
+    ("median_returns_per_box_50m.trailer", 12.0),
+    ("median_returns_per_box_50m.bus", 3.0),
+    ("median_returns_per_box_50m.pedestrian", 0.0),
+    ("median_returns_per_box_50m.bicycle", 1.0),
+];
+
+/// One line of the comparison table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Row {
+    pub key: String,
+    pub value: Option<f64>,
+    pub real: Option<f64>,
+}
+
+impl DatasetStats {
+    /// The statistics as (key, value, real) rows, in [`REFERENCE`] order.
+    pub fn rows(&self) -> Vec<Row> {
+        let med = |c: &str| {
+            self.returns_per_box_within_50m
+                .get(c)
+                .filter(|r| r.boxes > 0)
+                .map(|r| r.median)
+        };
+        let b = &self.boxes_with_radar_return;
+        let band = |share: f64, n: usize| (n > 0).then_some(share);
+        REFERENCE
+            .iter()
+            .map(|&(key, real)| {
+                let value = match key {
+                    "returns_per_sensor_per_sweep" => Some(self.returns_per_sensor_per_sweep),
+                    "returns_per_sweep_all_sensors" => Some(self.returns_per_sweep_all_sensors),
+                    "range_median_m" => Some(self.range_median_m),
+                    "range_share_under_50m" => Some(self.range_share_under_50m),
+                    "range_share_under_100m" => Some(self.range_share_under_100m),
+                    "range_share_under_150m" => Some(self.range_share_under_150m),
+                    "range_max_m" => Some(self.range_max_m),
+                    "radar_share_inside_boxes" => Some(self.radar_share_inside_boxes),
+                    "lidar_share_inside_boxes" => Some(self.lidar_share_inside_boxes),
+                    "lidar_points_per_keyframe" => Some(self.lidar_points_per_keyframe),
+                    "lidar_share_under_50m" => Some(self.lidar_share_under_50m),
+                    "boxes_per_keyframe" => Some(self.boxes_per_keyframe),
+                    "boxes_with_radar_return.all" => band(b.all, b.boxes[0]),
+                    "boxes_with_radar_return.0-50m" => band(b.r0_50, b.boxes[1]),
+                    "boxes_with_radar_return.50-100m" => band(b.r50_100, b.boxes[2]),
+                    "boxes_with_radar_return.100-150m" => band(b.r100_150, b.boxes[3]),
+                    k => k.strip_prefix("median_returns_per_box_50m.").and_then(med),
+                };
+                Row {
+                    key: key.to_string(),
+                    value,
+                    real: Some(real),
+                }
+            })
+            .collect()
+    }
+
+    /// A two-column text table (this dataset vs the real data, with the ratio).
+    pub fn render(&self) -> String {
+        let mut s = format!(
+            "dataset {} ({}): {} scenes, {} keyframes, {} radar sweeps over {} channels\n\n",
+            self.root,
+            self.version,
+            self.scenes,
+            self.keyframes,
+            self.radar_sweeps,
+            self.radar_channels
+        );
+        s.push_str(&format!(
+            "{:<42} {:>12} {:>12} {:>7}\n",
+            "statistic", "this", "real (mini)", "ratio"
+        ));
+        let fmt = |v: f64| {
+            if v.abs() >= 1000.0 {
+                format!("{v:.0}")
+            } else if v.abs() >= 10.0 {
+                format!("{v:.1}")
+            } else {
+                format!("{v:.3}")
+            }
+        };
+        for r in self.rows() {
+            let v = r.value.map_or("-".to_string(), fmt);
+            let real = r.real.map_or("-".to_string(), fmt);
+            let ratio = match (r.value, r.real) {
+                (Some(a), Some(b)) if b != 0.0 => format!("{:.2}", a / b),
+                _ => "-".into(),
+            };
+            s.push_str(&format!(
+                "{:<42} {:>12} {:>12} {:>7}\n",
+                r.key, v, real, ratio
+            ));
+        }
+        s.push_str("\nreturns per box within 50 m (boxes / median / mean / share with >= 1):\n");
+        for (c, r) in &self.returns_per_box_within_50m {
+            s.push_str(&format!(
+                "  {:<16} {:>6} {:>7.1} {:>7.2} {:>6.2}\n",
+                c, r.boxes, r.median, r.mean, r.share_with_return
+            ));
+        }
+        s.push_str("\nradar returns per sweep by channel:\n");
+        for (c, v) in &self.returns_per_channel_per_sweep {
+            s.push_str(&format!("  {c:<20} {v:>8.1}\n"));
+        }
+        s.push_str("\nradar range histogram (5 m bins, share of returns):\n");
+        let total: u64 = self.range_histogram.iter().sum::<u64>().max(1);
+        for (i, n) in self.range_histogram.iter().enumerate() {
+            let share = *n as f64 / total as f64;
+            s.push_str(&format!(
+                "  {:>3}-{:<3} m {:>6.3} {}\n",
+                i * 5,
+                i * 5 + 5,
+                share,
+                "#".repeat((share * 400.0).round() as usize)
+            ));
+        }
+        s
+    }
+}
+
+/// numpy-style median of counts.
+pub fn median(v: &mut [usize]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_unstable();
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2] as f64
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2]) as f64
+    }
+}
+
+#[derive(Default)]
+struct KeyAcc {
+    radar_total: u64,
+    radar_inside: u64,
+    lidar_total: u64,
+    lidar_inside: u64,
+    lidar_under_50: u64,
+    boxes: usize,
+    /// (distance, detection class, radar returns, is the ego trailer)
+    per_box: Vec<(f64, Option<&'static str>, usize, bool)>,
+}
+
+/// Computes the statistics of `ds`.
+pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, DatasetError> {
+    let db = ds.db();
+    let t = &db.tables;
+    // Scenes in scope.
+    let mut scene_rows: Vec<usize> = match &opts.split {
+        Some(split) => {
+            let names: HashSet<&str> = ds
+                .splits()
+                .get(split)
+                .ok_or_else(|| DatasetError::Unknown {
+                    kind: "split",
+                    name: split.clone(),
+                })?
+                .iter()
+                .map(String::as_str)
+                .collect();
+            (0..t.scene.len())
+                .filter(|&i| names.contains(t.scene[i].name.as_str()))
+                .collect()
+        }
+        None => (0..t.scene.len()).collect(),
+    };
+    if let Some(m) = opts.max_scenes {
+        scene_rows.truncate(m);
+    }
+    let scenes: HashSet<&str> = scene_rows
+        .iter()
+        .map(|&i| t.scene[i].token.as_str())
+        .collect();
+    let sample_in_scope = |sample_token: &str| {
+        db.sample(sample_token)
+            .is_some_and(|s| scenes.contains(s.scene_token.as_str()))
+    };
+    // Channel and modality of every sample_data.
+    let sensor_of = |sd: &crate::truckscenes::SampleData| -> (&str, &str) {
+        let cs = db
+            .calibrated_sensor(&sd.calibrated_sensor_token)
+            .expect("checked reference");
+        let s = db.sensor(&cs.sensor_token).expect("checked reference");
+        (s.channel.as_str(), s.modality.as_str())
+    };
+    let radar_rows: Vec<usize> = (0..t.sample_data.len())
+        .filter(|&i| {
+            sensor_of(&t.sample_data[i]).1 == "radar"
+                && sample_in_scope(&t.sample_data[i].sample_token)
+        })
+        .collect();
+    let radar_channels: HashSet<&str> = t
+        .sensor
+        .iter()
+        .filter(|s| s.modality == "radar")
+        .map(|s| s.channel.as_str())
+        .collect();
+
+    // All radar sweeps: counts per channel and ranges.
+    let path_of = |i: usize| ds.root().join(&t.sample_data[i].filename);
+    let read_radar = |i: usize| -> Result<RadarCloud, DatasetError> {
+        let p = path_of(i);
+        if !p.exists() {
+            return Err(DatasetError::MissingFile {
+                token: t.sample_data[i].token.clone(),
+                path: p,
+            });
+        }
+        Ok(RadarCloud::read(&p, NonFinite::Drop)?.0)
+    };
+    // Ranges go into 0.1 m bins (exact shares at 50/100/150 m, median to 0.1 m) so that memory
+    // does not grow with the dataset.
+    const FINE: f64 = 0.1;
+    let nfine = 4000usize;
+    // Folded per thread: one histogram per worker, not per sweep.
+    type Acc = (Vec<u64>, BTreeMap<String, (u64, u64)>, f64);
+    let empty = || -> Acc { (vec![0u64; nfine], BTreeMap::new(), 0.0) };
+    let (fine, per_channel, range_max) = radar_rows
+        .par_iter()
+        .try_fold(empty, |mut acc: Acc, &i| -> Result<Acc, DatasetError> {
+            let c = read_radar(i)?;
+            for p in &c.points {
+                let r = (p.xyz[0].powi(2) + p.xyz[1].powi(2) + p.xyz[2].powi(2)).sqrt();
+                acc.0[((r as f64 / FINE) as usize).min(nfine - 1)] += 1;
+                acc.2 = acc.2.max(r as f64);
+            }
+            let e = acc
+                .1
+                .entry(sensor_of(&t.sample_data[i]).0.to_string())
+                .or_default();
+            e.0 += 1;
+            e.1 += c.points.len() as u64;
+            Ok(acc)
+        })
+        .try_reduce(empty, |mut a, b| {
+            for (x, y) in a.0.iter_mut().zip(b.0) {
+                *x += y;
+            }
+            for (k, v) in b.1 {
+                let e = a.1.entry(k).or_default();
+                e.0 += v.0;
+                e.1 += v.1;
+            }
+            a.2 = a.2.max(b.2);
+            Ok(a)
+        })?;
+    let radar_returns: u64 = per_channel.values().map(|v| v.1).sum();
+    let radar_sweeps = radar_rows.len();
+    let total_r: u64 = fine.iter().sum();
+    let share_under = |x: f64| {
+        let k = (x / FINE).round() as usize;
+        if total_r == 0 {
+            0.0
+        } else {
+            fine[..k.min(nfine)].iter().sum::<u64>() as f64 / total_r as f64
+        }
+    };
+    let range_median = {
+        let mut acc = 0u64;
+        let mut m = f64::NAN;
+        for (i, &n) in fine.iter().enumerate() {
+            acc += n;
+            if total_r > 0 && 2 * acc >= total_r {
+                m = (i as f64 + 0.5) * FINE;
+                break;
+            }
+        }
+        m
+    };
+    let per_bin = (RANGE_BIN_M / FINE).round() as usize;
+    let mut hist: Vec<u64> = fine.chunks(per_bin).map(|c| c.iter().sum()).collect();
+    while hist.len() > 1 && *hist.last().expect("non-empty") == 0 {
+        hist.pop();
+    }
+
+    // Keyframes: boxes and the keyframe readings of every sensor.
+    let mut key_rows: HashMap<&str, Vec<usize>> = HashMap::new();
+    for (i, sd) in t.sample_data.iter().enumerate() {
+        if sd.is_key_frame && sample_in_scope(&sd.sample_token) {
+            key_rows
+                .entry(sd.sample_token.as_str())
+                .or_default()
+                .push(i);
+        }
+    }
+    let mut anns: HashMap<&str, Vec<usize>> = HashMap::new();
+    for (i, a) in t.sample_annotation.iter().enumerate() {
+        anns.entry(a.sample_token.as_str()).or_default().push(i);
+    }
+    let samples: Vec<usize> = (0..t.sample.len())
+        .filter(|&i| scenes.contains(t.sample[i].scene_token.as_str()))
+        .collect();
+    let accs: Vec<KeyAcc> = samples
+        .par_iter()
+        .map(|&si| {
+            let s = &t.sample[si];
+            let rows = key_rows.get(s.token.as_str()).cloned().unwrap_or_default();
+            let ann_rows = anns.get(s.token.as_str()).cloned().unwrap_or_default();
+            let boxes: Vec<Box3> = ann_rows
+                .iter()
+                .map(|&a| {
+                    let r = &t.sample_annotation[a];
+                    Box3::new(r.translation, r.size, yaw_of(&quat_wxyz(r.rotation)))
+                })
+                .collect();
+            let index = BoxIndex::new(boxes.clone());
+            let mut acc = KeyAcc {
+                boxes: boxes.len(),
+                ..KeyAcc::default()
+            };
+            let mut radar_per_box = vec![0usize; boxes.len()];
+            let mut ref_xy: Option<[f64; 2]> = None;
+            for &r in &rows {
+                let sd = &t.sample_data[r];
+                let (channel, modality) = sensor_of(sd);
+                let pose = db.ego_pose(&sd.ego_pose_token).expect("checked reference");
+                let cs = db
+                    .calibrated_sensor(&sd.calibrated_sensor_token)
+                    .expect("checked reference");
+                let g = pose_from(pose.translation, pose.rotation)
+                    * pose_from(cs.translation, cs.rotation);
+                if channel == REFERENCE_CHANNEL {
+                    ref_xy = Some([pose.translation[0], pose.translation[1]]);
+                }
+                let to_global = |p: &[f32; 3]| {
+                    let q = g.transform_point(&Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                    [q.x, q.y, q.z]
+                };
+                match modality {
+                    "radar" => {
+                        let c = read_radar(r)?;
+                        let (per_box, inside) =
+                            index.count(c.points.iter().map(|p| to_global(&p.xyz)));
+                        for (a, b) in radar_per_box.iter_mut().zip(per_box) {
+                            *a += b;
+                        }
+                        acc.radar_total += c.points.len() as u64;
+                        acc.radar_inside += inside as u64;
+                    }
+                    "lidar" => {
+                        let p = path_of(r);
+                        if !p.exists() {
+                            return Err(DatasetError::MissingFile {
+                                token: sd.token.clone(),
+                                path: p,
+                            });
+                        }
+                        let c = LidarCloud::read(&p, NonFinite::Drop)?.0;
+                        let (_, inside) = index.count(c.xyz.iter().map(to_global));
+                        acc.lidar_total += c.len() as u64;
+                        acc.lidar_inside += inside as u64;
+                        acc.lidar_under_50 += c
+                            .xyz
+                            .iter()
+                            .filter(|p| p[0] * p[0] + p[1] * p[1] + p[2] * p[2] < 2500.0)
+                            .count() as u64;
+                    }
+                    _ => {}
+                }
+            }
+            let origin = ref_xy.unwrap_or_else(|| {
+                // Without the reference channel: the closest ego pose of any keyframe reading.
+                rows.first()
+                    .and_then(|&r| db.ego_pose(&t.sample_data[r].ego_pose_token))
+                    .map_or([f64::NAN; 2], |p| [p.translation[0], p.translation[1]])
+            });
+            for (k, &a) in ann_rows.iter().enumerate() {
+                let r = &t.sample_annotation[a];
+                let inst = db.instance(&r.instance_token).expect("checked reference");
+                let cat = &db
+                    .category(&inst.category_token)
+                    .expect("checked reference")
+                    .name;
+                let dist = (r.translation[0] - origin[0]).hypot(r.translation[1] - origin[1]);
+                acc.per_box.push((
+                    dist,
+                    category_to_detection_name(cat),
+                    radar_per_box[k],
+                    cat == "vehicle.ego_trailer",
+                ));
+            }
+            Ok(acc)
+        })
+        .collect::<Result<_, DatasetError>>()?;
+
+    let mut k = KeyAcc::default();
+    for a in accs {
+        k.radar_total += a.radar_total;
+        k.radar_inside += a.radar_inside;
+        k.lidar_total += a.lidar_total;
+        k.lidar_inside += a.lidar_inside;
+        k.lidar_under_50 += a.lidar_under_50;
+        k.boxes += a.boxes;
+        k.per_box.extend(a.per_box);
+    }
+    let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    let mut bands = [(0usize, 0usize); 4];
+    for &(d, _, n, _) in &k.per_box {
+        let b = if d < 50.0 {
+            Some(1)
+        } else if d < 100.0 {
+            Some(2)
+        } else if d < 150.0 {
+            Some(3)
+        } else {
+            None
+        };
+        bands[0].0 += 1;
+        bands[0].1 += usize::from(n > 0);
+        if let Some(b) = b {
+            bands[b].0 += 1;
+            bands[b].1 += usize::from(n > 0);
+        }
+    }
+    let share = |b: (usize, usize)| ratio(b.1 as u64, b.0 as u64);
+    let mut per_class: BTreeMap<String, ClassReturns> = BTreeMap::new();
+    // The reference classes, plus the ego trailer and the other trailers on their own (the ego
+    // trailer is a `trailer` for the evaluation, but always near and seen by the rear radars).
+    for c in MEDIAN_CLASSES
+        .iter()
+        .copied()
+        .chain(["trailer (ego)", "trailer (others)"])
+    {
+        let mut v: Vec<usize> = k
+            .per_box
+            .iter()
+            .filter(|(d, cl, _, ego)| {
+                *d < 50.0
+                    && match c {
+                        "trailer (ego)" => *ego,
+                        "trailer (others)" => *cl == Some("trailer") && !*ego,
+                        _ => *cl == Some(c),
+                    }
+            })
+            .map(|x| x.2)
+            .collect();
+        let n = v.len();
+        let mean = if n == 0 {
+            f64::NAN
+        } else {
+            v.iter().sum::<usize>() as f64 / n as f64
+        };
+        let with = v.iter().filter(|&&x| x > 0).count();
+        per_class.insert(
+            c.to_string(),
+            ClassReturns {
+                boxes: n,
+                median: median(&mut v),
+                mean,
+                share_with_return: ratio(with as u64, n as u64),
+            },
+        );
+    }
+    let n_key = samples.len();
+    let per_sensor = ratio(radar_returns, radar_sweeps as u64);
+    Ok(DatasetStats {
+        root: ds.root().display().to_string(),
+        version: ds.version().to_string(),
+        scenes: scene_rows.len(),
+        keyframes: n_key,
+        radar_channels: radar_channels.len(),
+        radar_sweeps,
+        radar_returns,
+        returns_per_sensor_per_sweep: per_sensor,
+        returns_per_sweep_all_sensors: per_sensor * radar_channels.len() as f64,
+        returns_per_channel_per_sweep: per_channel
+            .into_iter()
+            .map(|(c, (n, r))| (c, ratio(r, n)))
+            .collect(),
+        range_histogram: hist,
+        range_share_under_50m: share_under(50.0),
+        range_share_under_100m: share_under(100.0),
+        range_share_under_150m: share_under(150.0),
+        range_median_m: range_median,
+        range_max_m: range_max,
+        radar_share_inside_boxes: ratio(k.radar_inside, k.radar_total),
+        lidar_share_inside_boxes: ratio(k.lidar_inside, k.lidar_total),
+        lidar_points_per_keyframe: ratio(k.lidar_total, n_key as u64),
+        lidar_share_under_50m: ratio(k.lidar_under_50, k.lidar_total),
+        boxes_per_keyframe: ratio(k.boxes as u64, n_key as u64),
+        boxes_with_radar_return: BandShares {
+            all: share(bands[0]),
+            r0_50: share(bands[1]),
+            r50_100: share(bands[2]),
+            r100_150: share(bands[3]),
+            boxes: [bands[0].0, bands[1].0, bands[2].0, bands[3].0],
+        },
+        returns_per_box_within_50m: per_class,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_is_numpy_like() {
+        assert_eq!(median(&mut [3, 1, 2]), 2.0);
+        assert_eq!(median(&mut [4, 1, 2, 3]), 2.5);
+        assert!(median(&mut []).is_nan());
+    }
+
+    #[test]
+    fn testkit_stats_match_its_closed_form() {
+        use crate::truckscenes::testkit::{TinySpec, write_tiny};
+        let d = tempfile::tempdir().unwrap();
+        let spec = TinySpec::default();
+        let tables = write_tiny(d.path(), &spec).unwrap();
+        let ds = Dataset::open(d.path()).unwrap();
+        let s = compute(&ds, &StatsOptions::default()).unwrap();
+        assert_eq!(s.keyframes, tables.sample.len());
+        assert_eq!(s.radar_channels, 6);
+        let radar_sd = tables
+            .sample_data
+            .iter()
+            .filter(|sd| sd.filename.contains("RADAR"))
+            .count();
+        assert_eq!(s.radar_sweeps, radar_sd);
+        // Every testkit radar return lies within 100 m (its closed-form field of view).
+        assert!(s.range_share_under_100m == 1.0 && s.range_max_m < 100.0);
+        assert_eq!(s.boxes_per_keyframe, 12.0);
+        assert!(s.rows().iter().all(|r| r.real.is_some()));
+    }
+}

@@ -1,0 +1,727 @@
+//! Road layouts by area type, and the static world along them: guard rails, noise walls,
+//! poles, sign posts and gantries, trees and bushes, fences, buildings, container stacks, and
+//! the static annotated objects (traffic signs, parked vehicles, cones and barriers).
+//!
+//! Background structures dominate what a radar sees (FORMATS.md: fewer than ~4 % of returns fall
+//! inside annotated boxes), so every area type gets a realistic amount of them.
+
+use super::agents::{self, Actor, Motion};
+use super::materials::{self, Material};
+use super::raycast::Solid;
+use super::road::{Ground, Lanes, Road};
+use super::sampling::{poisson, uniform};
+use rand::Rng;
+
+/// The area types of TruckScenes (scene description tag `area.<name>`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Area {
+    Highway,
+    Rural,
+    City,
+    Terminal,
+}
+
+impl Area {
+    /// The scene-description tag.
+    pub fn tag(self) -> &'static str {
+        match self {
+            Area::Highway => "area.highway",
+            Area::Rural => "area.rural",
+            Area::City => "area.city",
+            Area::Terminal => "area.terminal",
+        }
+    }
+}
+
+/// What an area type looks like.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AreaParams {
+    pub lanes: Lanes,
+    /// Typical ego speed range, m/s.
+    pub ego_speed: [f64; 2],
+    /// Fraction of `world.max_curvature` the road may use.
+    pub curvature_scale: f64,
+    /// Mean length of a straight or arc piece, metres.
+    pub piece_len: f64,
+    /// Moving vehicles per km per lane.
+    pub traffic_per_km_lane: f64,
+    /// Speed gain per lane towards the median, m/s.
+    pub fast_lane_delta: f64,
+    /// Pedestrians per km of sidewalk (both sides).
+    pub pedestrians_per_km: f64,
+    /// Cyclists per km.
+    pub cyclists_per_km: f64,
+}
+
+/// The parameters of an area type.
+pub fn params(area: Area) -> AreaParams {
+    match area {
+        Area::Highway => AreaParams {
+            lanes: Lanes {
+                lane_width: 3.75,
+                forward: 2,
+                backward: 2,
+                median: 3.0,
+                shoulder: 2.5,
+            },
+            ego_speed: [21.0, 24.0],
+            curvature_scale: 0.25,
+            piece_len: 500.0,
+            traffic_per_km_lane: 18.0,
+            fast_lane_delta: 6.0,
+            pedestrians_per_km: 0.0,
+            cyclists_per_km: 0.0,
+        },
+        Area::Rural => AreaParams {
+            lanes: Lanes {
+                lane_width: 3.5,
+                forward: 1,
+                backward: 1,
+                median: 0.0,
+                shoulder: 0.75,
+            },
+            ego_speed: [15.0, 20.0],
+            curvature_scale: 1.0,
+            piece_len: 250.0,
+            traffic_per_km_lane: 12.0,
+            fast_lane_delta: 0.0,
+            pedestrians_per_km: 1.5,
+            cyclists_per_km: 2.0,
+        },
+        Area::City => AreaParams {
+            lanes: Lanes {
+                lane_width: 3.25,
+                forward: 2,
+                backward: 2,
+                median: 0.0,
+                shoulder: 2.3,
+            },
+            ego_speed: [9.0, 13.0],
+            curvature_scale: 0.5,
+            piece_len: 200.0,
+            traffic_per_km_lane: 28.0,
+            fast_lane_delta: 1.5,
+            pedestrians_per_km: 40.0,
+            cyclists_per_km: 8.0,
+        },
+        Area::Terminal => AreaParams {
+            lanes: Lanes {
+                lane_width: 4.0,
+                forward: 1,
+                backward: 1,
+                median: 0.0,
+                shoulder: 3.0,
+            },
+            ego_speed: [5.0, 8.0],
+            curvature_scale: 0.2,
+            piece_len: 300.0,
+            traffic_per_km_lane: 16.0,
+            fast_lane_delta: 0.0,
+            pedestrians_per_km: 12.0,
+            cyclists_per_km: 0.0,
+        },
+    }
+}
+
+/// A mirror line for multipath: the line `d = const` over `[s0, s1]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reflector {
+    pub d: f64,
+    pub s0: f64,
+    pub s1: f64,
+}
+
+/// The static world of a scene.
+#[derive(Debug, Clone, Default)]
+pub struct Layout {
+    pub structures: Vec<Solid>,
+    pub reflectors: Vec<Reflector>,
+    /// Static annotated objects.
+    pub actors: Vec<Actor>,
+}
+
+struct Builder<'a> {
+    road: &'a Road,
+    ground: &'a Ground,
+    out: Layout,
+    density: f64,
+}
+
+impl Builder<'_> {
+    /// A structure at road coordinates `(s, d)`, bottom `bottom` above the ground, with half
+    /// extents `half` (length along the road, width, height), yawed `yaw_off` from the road.
+    fn put(&mut self, s: f64, d: f64, bottom: f64, half: [f64; 3], yaw_off: f64, mat: Material) {
+        let xy = self.road.world(s, d);
+        let heading = self.road.at(s).heading;
+        let z = self.ground.plane(xy[0], xy[1]) + bottom + half[2];
+        self.out.structures.push(Solid::new(
+            [xy[0], xy[1], z],
+            half,
+            heading + yaw_off,
+            mat,
+            None,
+        ));
+    }
+
+    /// A guard rail along `d` over `[s0, s1]`: 4 m segments, rail band 0.35-0.75 m high.
+    fn rail(&mut self, d: f64, s0: f64, s1: f64) {
+        let mut s = s0;
+        while s < s1 {
+            self.put(
+                s + 2.0,
+                d,
+                0.35,
+                [2.0, 0.08, 0.2],
+                0.0,
+                materials::GUARD_RAIL,
+            );
+            s += 4.0;
+        }
+        self.out.reflectors.push(Reflector { d, s0, s1 });
+    }
+
+    /// A wall (noise barrier) along `d`.
+    fn wall(&mut self, d: f64, s0: f64, s1: f64, height: f64) {
+        let mut s = s0;
+        while s < s1 {
+            self.put(
+                s + 4.0,
+                d,
+                0.0,
+                [4.0, 0.15, height / 2.0],
+                0.0,
+                materials::WALL,
+            );
+            s += 8.0;
+        }
+        self.out.reflectors.push(Reflector { d, s0, s1 });
+    }
+
+    /// A fence (mesh, weak) along `d`.
+    fn fence(&mut self, d: f64, s0: f64, s1: f64) {
+        let mut s = s0;
+        while s < s1 {
+            self.put(s + 5.0, d, 0.0, [5.0, 0.03, 0.9], 0.0, materials::FENCE);
+            s += 10.0;
+        }
+    }
+
+    fn pole(&mut self, s: f64, d: f64, height: f64, radius: f64) {
+        self.put(
+            s,
+            d,
+            0.0,
+            [radius, radius, height / 2.0],
+            0.0,
+            materials::POLE,
+        );
+    }
+
+    /// Trees and bushes in the band `|d|` in `[d_in, d_out]` on the side `side` (+1 left,
+    /// -1 right) over `[s0, s1]`, with densities per square metre.
+    #[allow(clippy::too_many_arguments)] // one call site; the arguments are the strip geometry
+    fn vegetation<R: Rng>(
+        &mut self,
+        rng: &mut R,
+        side: f64,
+        d_in: f64,
+        d_out: f64,
+        s0: f64,
+        s1: f64,
+        trees_m2: f64,
+        bushes_m2: f64,
+    ) {
+        let area = (d_out - d_in).max(0.0) * (s1 - s0).max(0.0);
+        for _ in 0..poisson(rng, trees_m2 * area * self.density) {
+            let s = uniform(rng, s0, s1);
+            let d = side * uniform(rng, d_in, d_out);
+            let trunk_h = uniform(rng, 1.5, 3.5);
+            let crown = uniform(rng, 1.2, 3.0);
+            let crown_h = uniform(rng, 1.5, 3.5);
+            let yaw = uniform(rng, 0.0, std::f64::consts::PI);
+            self.put(
+                s,
+                d,
+                0.0,
+                [0.18, 0.18, trunk_h / 2.0],
+                yaw,
+                materials::TRUNK,
+            );
+            self.put(
+                s,
+                d,
+                trunk_h - 0.3,
+                [crown, crown * uniform(rng, 0.7, 1.0), crown_h],
+                yaw,
+                materials::CROWN,
+            );
+        }
+        for _ in 0..poisson(rng, bushes_m2 * area * self.density) {
+            let s = uniform(rng, s0, s1);
+            let d = side * uniform(rng, d_in, d_out);
+            let r = uniform(rng, 0.6, 2.0);
+            let yaw = uniform(rng, 0.0, std::f64::consts::PI);
+            self.put(
+                s,
+                d,
+                0.0,
+                [r, r * uniform(rng, 0.5, 1.0), uniform(rng, 0.4, 1.2)],
+                yaw,
+                materials::BUSH,
+            );
+        }
+    }
+
+    /// A traffic sign on a post at `(s, d)` facing traffic travelling along `dir`.
+    fn sign<R: Rng>(&mut self, rng: &mut R, s: f64, d: f64, dir: f64) {
+        let plate = uniform(rng, 0.7, 1.4);
+        let post_h = uniform(rng, 2.0, 2.6);
+        self.pole(s, d, post_h + plate, 0.05);
+        self.static_actor(agents::SIGN, s, d, dir, [plate, 0.08, plate], post_h, false);
+    }
+
+    /// A gantry across the forward carriageway with overhanging signs.
+    fn gantry<R: Rng>(&mut self, rng: &mut R, s: f64, lanes: &Lanes) {
+        let d_in = -lanes.median / 2.0;
+        let d_out = lanes.right_edge() - 0.5;
+        let mid = 0.5 * (d_in + d_out);
+        let half_span = 0.5 * (d_in - d_out);
+        self.pole(s, d_out, 7.0, 0.25);
+        self.pole(s, d_in, 7.0, 0.25);
+        self.put(s, mid, 6.2, [0.3, half_span, 0.5], 0.0, materials::GANTRY);
+        let n = rng.random_range(1..=lanes.forward.max(1));
+        for i in 0..n {
+            let d = lanes.forward_lane(i);
+            self.static_actor(agents::SIGN, s - 0.5, d, 1.0, [3.2, 0.1, 2.2], 5.4, true);
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn static_actor(
+        &mut self,
+        class: agents::ClassSpec,
+        s: f64,
+        d: f64,
+        dir: f64,
+        wlh: [f64; 3],
+        lift: f64,
+        overhanging: bool,
+    ) {
+        let xy = self.road.world(s, d);
+        let heading = self.road.at(s).heading + if dir < 0.0 { std::f64::consts::PI } else { 0.0 };
+        let mut a = Actor::new(
+            class,
+            Motion::Fixed {
+                xy,
+                yaw: crate::geometry::wrap_angle(heading),
+            },
+        );
+        a.wlh = wlh;
+        a.lift = lift;
+        a.overhanging = overhanging;
+        a.parked = true;
+        self.out.actors.push(a);
+    }
+
+    /// A parked vehicle of `class` at `(s, d)`, yawed `yaw_off` from the road.
+    fn parked<R: Rng>(
+        &mut self,
+        rng: &mut R,
+        class: agents::ClassSpec,
+        s: f64,
+        d: f64,
+        yaw_off: f64,
+    ) {
+        let xy = self.road.world(s, d);
+        let heading = self.road.at(s).heading + yaw_off;
+        let mut a = Actor::new(
+            class,
+            Motion::Fixed {
+                xy,
+                yaw: crate::geometry::wrap_angle(heading),
+            },
+        );
+        a.wlh = jitter(rng, class);
+        a.parked = true;
+        self.out.actors.push(a);
+    }
+
+    /// A construction zone on the right shoulder: cones at the lane edge, barriers behind.
+    fn construction<R: Rng>(&mut self, rng: &mut R, s0: f64, len: f64, lanes: &Lanes) {
+        let d_cone = lanes.right_edge() + lanes.shoulder.min(2.0) * 0.8;
+        let mut s = s0;
+        while s < s0 + len {
+            self.static_actor(
+                agents::CONE,
+                s,
+                d_cone,
+                1.0,
+                jitter(rng, agents::CONE),
+                0.0,
+                false,
+            );
+            s += uniform(rng, 9.0, 14.0);
+        }
+        let mut s = s0 + 5.0;
+        while s < s0 + len {
+            self.static_actor(
+                agents::BARRIER,
+                s,
+                lanes.right_edge() + 0.3,
+                1.0,
+                jitter(rng, agents::BARRIER),
+                0.0,
+                false,
+            );
+            s += uniform(rng, 3.0, 12.0);
+        }
+    }
+}
+
+/// A size drawn around a class's typical size.
+pub fn jitter<R: Rng>(rng: &mut R, class: agents::ClassSpec) -> [f64; 3] {
+    let mut wlh = class.wlh;
+    for (w, sd) in wlh.iter_mut().zip(class.wlh_std) {
+        let u: f64 = rng.random::<f64>() * 2.0 - 1.0;
+        *w = (*w + 1.5 * sd * u).max(0.05);
+    }
+    wlh
+}
+
+/// Builds the static world of an area over road arc lengths `[s0, s1]`.
+#[allow(clippy::too_many_arguments)] // the layout inputs, each documented
+pub fn build<R: Rng>(
+    rng: &mut R,
+    area: Area,
+    road: &Road,
+    ground: &Ground,
+    s0: f64,
+    s1: f64,
+    density: f64,
+    structures: bool,
+    static_agents: bool,
+) -> Layout {
+    let lanes = road.lanes.clone();
+    let mut b = Builder {
+        road,
+        ground,
+        out: Layout::default(),
+        density,
+    };
+    let re = lanes.right_edge();
+    let le = lanes.left_edge();
+    let every = |rng: &mut R, spacing: f64| -> Vec<f64> {
+        if spacing.is_nan() || spacing <= 0.0 || density <= 0.0 {
+            return Vec::new();
+        }
+        let spacing = spacing / density;
+        let mut v = Vec::new();
+        let mut s = s0 + uniform(rng, 0.0, spacing);
+        while s < s1 {
+            v.push(s);
+            s += spacing * uniform(rng, 0.8, 1.2);
+        }
+        v
+    };
+    match area {
+        Area::Highway => {
+            if structures {
+                b.rail(re - 0.5, s0, s1);
+                b.rail(le + 0.5, s0, s1);
+                b.rail(-lanes.median / 2.0 + 0.4, s0, s1);
+                b.rail(lanes.median / 2.0 - 0.4, s0, s1);
+                if rng.random::<f64>() < 0.35 {
+                    let len = uniform(rng, 200.0, 500.0);
+                    let a = uniform(rng, s0, (s1 - len).max(s0));
+                    let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                    let d = if side > 0.0 { le + 4.0 } else { re - 4.0 };
+                    b.wall(d, a, a + len, uniform(rng, 3.0, 5.0));
+                }
+                for s in every(rng, 50.0) {
+                    b.pole(s, re - 0.9, 1.1, 0.06);
+                    b.pole(s + 25.0, le + 0.9, 1.1, 0.06);
+                }
+                for s in every(rng, 90.0) {
+                    b.pole(s, re - 2.5, 10.0, 0.15);
+                }
+                for side in [-1.0, 1.0] {
+                    let edge = if side > 0.0 { le } else { -re };
+                    b.vegetation(rng, side, edge + 2.0, edge + 45.0, s0, s1, 0.004, 0.006);
+                    // The landscape beyond: woods and hedgerows out to the radar's range.
+                    b.vegetation(rng, side, edge + 45.0, edge + 190.0, s0, s1, 0.0036, 0.002);
+                }
+                if rng.random::<f64>() < 0.3 {
+                    b.fence(re - 12.0, s0, s1);
+                }
+            }
+            if static_agents {
+                for s in every(rng, 80.0) {
+                    b.sign(rng, s, re - 1.5, 1.0);
+                }
+                for s in every(rng, 80.0) {
+                    b.sign(rng, s, le + 1.5, -1.0);
+                }
+                if structures {
+                    for s in every(rng, 900.0) {
+                        b.gantry(rng, s, &lanes);
+                    }
+                }
+                if rng.random::<f64>() < 0.3 {
+                    let a = uniform(rng, s0 + 100.0, (s1 - 300.0).max(s0 + 100.0));
+                    let len = uniform(rng, 100.0, 200.0);
+                    b.construction(rng, a, len, &lanes);
+                }
+            }
+        }
+        Area::Rural => {
+            if structures {
+                for side in [-1.0, 1.0] {
+                    let edge = if side > 0.0 { le } else { re };
+                    if rng.random::<f64>() < 0.5 {
+                        let len = uniform(rng, 150.0, 400.0);
+                        let a = uniform(rng, s0, (s1 - len).max(s0));
+                        b.rail(edge + side * 0.5, a, a + len);
+                    }
+                }
+                for s in every(rng, 50.0) {
+                    b.pole(s, re - 0.75, 1.0, 0.06);
+                    b.pole(s + 25.0, le + 0.75, 1.0, 0.06);
+                }
+                let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                for s in every(rng, 45.0) {
+                    b.pole(s, side * (le + 6.0), 9.0, 0.15);
+                }
+                for side in [-1.0, 1.0] {
+                    let edge = if side > 0.0 { le } else { -re };
+                    b.vegetation(rng, side, edge + 1.5, edge + 40.0, s0, s1, 0.006, 0.007);
+                    b.vegetation(rng, side, edge + 40.0, edge + 190.0, s0, s1, 0.0048, 0.002);
+                    if rng.random::<f64>() < 0.3 {
+                        b.fence(side * (edge + 8.0), s0, s1);
+                    }
+                }
+            }
+            if static_agents {
+                let mut left = false;
+                for s in every(rng, 70.0) {
+                    if left {
+                        b.sign(rng, s, le + 1.2, -1.0);
+                    } else {
+                        b.sign(rng, s, re - 1.2, 1.0);
+                    }
+                    left = !left;
+                }
+                if rng.random::<f64>() < 0.3 {
+                    let s = uniform(rng, s0, s1);
+                    let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                    let d = side * (le + uniform(rng, 15.0, 50.0));
+                    let yaw = uniform(rng, 0.0, std::f64::consts::TAU);
+                    b.parked(rng, agents::ANIMAL, s, d, yaw);
+                }
+                if rng.random::<f64>() < 0.15 {
+                    let a = uniform(rng, s0 + 100.0, (s1 - 300.0).max(s0 + 100.0));
+                    let len = uniform(rng, 60.0, 150.0);
+                    b.construction(rng, a, len, &lanes);
+                }
+            }
+        }
+        Area::City => {
+            let sidewalk = 3.5;
+            if structures {
+                for side in [-1.0, 1.0] {
+                    let edge = if side > 0.0 { le } else { -re };
+                    let setback = edge + sidewalk;
+                    let mut s = s0;
+                    while s < s1 {
+                        let len = uniform(rng, 12.0, 40.0);
+                        let depth = uniform(rng, 10.0, 20.0);
+                        let h = uniform(rng, 7.0, 24.0);
+                        if rng.random::<f64>() < 0.9 * density.min(1.0) {
+                            b.put(
+                                s + len / 2.0,
+                                side * (setback + depth / 2.0),
+                                0.0,
+                                [len / 2.0, depth / 2.0, h / 2.0],
+                                0.0,
+                                materials::BUILDING,
+                            );
+                        }
+                        s += len + uniform(rng, 0.0, 10.0);
+                    }
+                    b.out.reflectors.push(Reflector {
+                        d: side * setback,
+                        s0,
+                        s1,
+                    });
+                }
+                for s in every(rng, 30.0) {
+                    b.pole(s, re - 0.5, 7.0, 0.12);
+                    b.pole(s + 15.0, le + 0.5, 7.0, 0.12);
+                }
+                // Street furniture: bollards, bins, railings along the kerbs.
+                for s in every(rng, 9.0) {
+                    b.pole(s, re - 0.3, 1.0, 0.08);
+                    b.pole(s + 4.5, le + 0.3, 1.0, 0.08);
+                }
+                for side in [-1.0, 1.0] {
+                    let edge = if side > 0.0 { le } else { -re };
+                    for s in every(rng, 16.0) {
+                        if rng.random::<f64>() < 0.6 {
+                            let d = side * (edge + 1.8);
+                            let trunk_h = uniform(rng, 2.0, 3.0);
+                            b.put(
+                                s,
+                                d,
+                                0.0,
+                                [0.15, 0.15, trunk_h / 2.0],
+                                0.0,
+                                materials::TRUNK,
+                            );
+                            let c = uniform(rng, 1.2, 2.2);
+                            b.put(
+                                s,
+                                d,
+                                trunk_h - 0.2,
+                                [c, c, uniform(rng, 1.2, 2.5)],
+                                0.0,
+                                materials::CROWN,
+                            );
+                        }
+                    }
+                }
+            }
+            if static_agents {
+                let mut left = false;
+                for s in every(rng, 45.0) {
+                    if left {
+                        b.sign(rng, s, le + 0.6, -1.0);
+                    } else {
+                        b.sign(rng, s, re - 0.6, 1.0);
+                    }
+                    left = !left;
+                }
+                for (d, dir) in [(re + 1.1, 0.0), (le - 1.1, std::f64::consts::PI)] {
+                    let mut s = s0;
+                    while s < s1 {
+                        if rng.random::<f64>() < 0.4 {
+                            let class = if rng.random::<f64>() < 0.85 {
+                                agents::CAR
+                            } else {
+                                agents::VAN
+                            };
+                            b.parked(rng, class, s, d, dir);
+                        }
+                        s += uniform(rng, 6.0, 8.0);
+                    }
+                }
+                for side in [-1.0, 1.0] {
+                    let edge = if side > 0.0 { le } else { -re };
+                    for s in every(rng, 400.0) {
+                        for k in 0..rng.random_range(1..4) {
+                            b.parked(
+                                rng,
+                                agents::BICYCLE,
+                                s + k as f64 * 0.8,
+                                side * (edge + 2.5),
+                                std::f64::consts::FRAC_PI_2,
+                            );
+                        }
+                    }
+                }
+                if rng.random::<f64>() < 0.3 {
+                    let a = uniform(rng, s0 + 100.0, (s1 - 200.0).max(s0 + 100.0));
+                    let len = uniform(rng, 40.0, 100.0);
+                    b.construction(rng, a, len, &lanes);
+                }
+            }
+        }
+        Area::Terminal => {
+            // Side A (left): container stacks; side B (right): parked trailers, then a warehouse.
+            let side_a = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            let (edge_a, edge_b) = if side_a > 0.0 { (le, -re) } else { (-re, le) };
+            if structures {
+                let mut row_d = edge_a + 3.0;
+                let mut first = true;
+                while row_d < edge_a + 45.0 {
+                    let mut s = s0;
+                    while s < s1 {
+                        let n = rng.random_range(1..=4) as f64;
+                        if rng.random::<f64>() < 0.85 * density.min(1.0) {
+                            b.put(
+                                s + 6.1,
+                                side_a * (row_d + 1.22),
+                                0.0,
+                                [6.1, 1.22, 1.295 * n],
+                                0.0,
+                                materials::CONTAINER,
+                            );
+                        }
+                        s += 12.2 + uniform(rng, 0.3, 3.0);
+                    }
+                    if first {
+                        b.out.reflectors.push(Reflector {
+                            d: side_a * row_d,
+                            s0,
+                            s1,
+                        });
+                        first = false;
+                    }
+                    row_d += 2.44
+                        + if rng.random::<f64>() < 0.5 {
+                            0.3
+                        } else {
+                            uniform(rng, 6.0, 12.0)
+                        };
+                }
+                let wd = edge_b + 22.0;
+                let mut s = s0;
+                while s < s1 {
+                    let len = uniform(rng, 60.0, 120.0);
+                    b.put(
+                        s + len / 2.0,
+                        -side_a * (wd + 15.0),
+                        0.0,
+                        [len / 2.0, 15.0, uniform(rng, 8.0, 14.0) / 2.0],
+                        0.0,
+                        materials::BUILDING,
+                    );
+                    s += len + uniform(rng, 10.0, 30.0);
+                }
+                b.out.reflectors.push(Reflector {
+                    d: -side_a * wd,
+                    s0,
+                    s1,
+                });
+                for s in every(rng, 80.0) {
+                    b.pole(s, -side_a * (edge_b + 1.0), 20.0, 0.3);
+                }
+                b.fence(side_a * (edge_a + 1.5), s0, s1);
+            }
+            if static_agents {
+                let mut s = s0;
+                while s < s1 {
+                    if rng.random::<f64>() < 0.25 {
+                        let d = -side_a * (edge_b + 1.5 + 6.8);
+                        b.parked(rng, agents::TRAILER, s, d, std::f64::consts::FRAC_PI_2);
+                    }
+                    s += uniform(rng, 3.4, 4.5);
+                }
+                for s in every(rng, 90.0) {
+                    b.sign(rng, s, -side_a * (edge_b + 0.5), -side_a);
+                }
+                for _ in 0..poisson(rng, 4.0) {
+                    let s = uniform(rng, s0, s1);
+                    b.static_actor(
+                        agents::CONE,
+                        s,
+                        side_a * (edge_a + 1.0),
+                        1.0,
+                        jitter(rng, agents::CONE),
+                        0.0,
+                        false,
+                    );
+                }
+            }
+        }
+    }
+    b.out
+}

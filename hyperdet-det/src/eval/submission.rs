@@ -1,0 +1,545 @@
+//! The submission file: `{"meta": {...}, "results": {sample_token: [box, ...]}}` (FORMATS.md
+//! section 2), read and written.
+//!
+//! Reading follows the devkit's `load_prediction` / `DetectionBox.deserialize`: `meta` and
+//! `results` are required; a box needs `sample_token`, `translation`, `size`, `rotation`,
+//! `velocity` and `detection_name`; `detection_score` defaults to -1 and `num_pts` to -1 when
+//! absent; `attribute_name` defaults to "" and `visibility` (OmniHD only) to visible, as the
+//! OmniHD devkit reads them (the TruckScenes devkit requires `attribute_name` and ignores
+//! `visibility`); other fields are ignored. Files written by Python's `json`
+//! may hold `NaN` (an unknown velocity): it is read as NaN. Writing emits the same schema,
+//! with `NaN` for unknown velocities as Python would, so the devkit reads our files.
+//!
+//! Values are checked by [`validate_predictions`]: the checks of the devkit (known class and
+//! attribute, non-NaN score and geometry, the per-sample box limit) and a few it lacks, stated
+//! where they are made.
+
+use super::boxes::{EvalBox, EvalBoxes};
+use super::config::DetectionConfig;
+use super::error::EvalError;
+use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// The submission's `meta` block: which inputs the method used.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Meta {
+    #[serde(default)]
+    pub use_camera: bool,
+    #[serde(default)]
+    pub use_lidar: bool,
+    #[serde(default)]
+    pub use_radar: bool,
+    #[serde(default)]
+    pub use_map: bool,
+    #[serde(default)]
+    pub use_external: bool,
+    /// Any other entries, kept verbatim.
+    #[serde(flatten)]
+    pub extra: BTreeMap<String, serde_json::Value>,
+}
+
+impl Meta {
+    /// The meta of a radar-only method.
+    pub fn radar_only() -> Self {
+        Self {
+            use_radar: true,
+            ..Self::default()
+        }
+    }
+}
+
+/// A detection submission.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Submission {
+    pub meta: Meta,
+    /// Predicted boxes per sample, in file order.
+    pub results: EvalBoxes,
+}
+
+#[derive(Deserialize)]
+struct RawSubmission {
+    meta: Meta,
+    #[serde(with = "super::ordered_map")]
+    results: Vec<(String, Vec<RawBox>)>,
+}
+
+/// A number or `null` (our reading of Python's `NaN`).
+type Num = Option<f64>;
+
+#[derive(Deserialize)]
+struct RawBox {
+    sample_token: String,
+    translation: Vec<Num>,
+    size: Vec<Num>,
+    rotation: Vec<Num>,
+    velocity: Vec<Num>,
+    detection_name: String,
+    #[serde(default, deserialize_with = "present")]
+    detection_score: Option<Num>,
+    #[serde(default)]
+    attribute_name: String,
+    #[serde(default)]
+    num_pts: Option<f64>,
+    #[serde(default, deserialize_with = "visibility_flag")]
+    visibility: Option<i64>,
+}
+
+/// OmniHD's optional `visibility` of a prediction: the devkit keeps a box when
+/// `visibility == 1` in Python's sense (`1`, `1.0` and `true` are 1; anything else present,
+/// `null` included, is not). Absent stays `None` (visible).
+fn visibility_flag<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<i64>, D::Error> {
+    let v = serde_json::Value::deserialize(d)?;
+    let one = match &v {
+        serde_json::Value::Bool(b) => *b,
+        serde_json::Value::Number(n) => n.as_f64() == Some(1.0),
+        _ => false,
+    };
+    Ok(Some(if one { 1 } else { 0 }))
+}
+
+/// A field that is present, possibly `null` (plain `Option` would read `null` as absent).
+fn present<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Num>, D::Error> {
+    Ok(Some(Num::deserialize(d)?))
+}
+
+/// Python's `json` writes and reads the non-standard tokens `NaN`, `Infinity` and
+/// `-Infinity`; map them (outside strings) to `null` and to an out-of-range literal that
+/// serde_json rejects with its position, so only NaN passes.
+fn python_literals_to_json(text: &str) -> Cow<'_, str> {
+    if !(text.contains("NaN") || text.contains("Infinity")) {
+        return Cow::Borrowed(text);
+    }
+    let b = text.as_bytes();
+    let mut out = String::with_capacity(text.len() + 16);
+    let mut i = 0;
+    let mut in_str = false;
+    let mut start = 0;
+    while i < b.len() {
+        let c = b[i];
+        if in_str {
+            if c == b'\\' {
+                i += 2;
+                continue;
+            }
+            if c == b'"' {
+                in_str = false;
+            }
+            i += 1;
+            continue;
+        }
+        match c {
+            b'"' => in_str = true,
+            b'N' if b[i..].starts_with(b"NaN") => {
+                out.push_str(&text[start..i]);
+                out.push_str("null");
+                i += 3;
+                start = i;
+                continue;
+            }
+            b'I' if b[i..].starts_with(b"Infinity") => {
+                out.push_str(&text[start..i]);
+                out.push_str("1e999   ");
+                i += 8;
+                start = i;
+                continue;
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    out.push_str(&text[start..]);
+    Cow::Owned(out)
+}
+
+fn array<const N: usize>(
+    v: &[Num],
+    sample_token: &str,
+    index: usize,
+    field: &'static str,
+) -> Result<[f64; N], EvalError> {
+    if v.len() != N {
+        return Err(EvalError::BadLength {
+            sample_token: sample_token.into(),
+            index,
+            field,
+            expected: N,
+            found: v.len(),
+        });
+    }
+    Ok(std::array::from_fn(|k| v[k].unwrap_or(f64::NAN)))
+}
+
+impl Submission {
+    /// A submission with the given meta and no samples.
+    pub fn new(meta: Meta) -> Self {
+        Self {
+            meta,
+            results: EvalBoxes::new(),
+        }
+    }
+
+    /// Parses a submission; `source_name` (a path, say) names it in errors.
+    pub fn from_json_str(text: &str, source_name: &str) -> Result<Self, EvalError> {
+        let parse = |t: &str| serde_json::from_str::<RawSubmission>(t);
+        let raw = match parse(text) {
+            Ok(r) => r,
+            Err(first) => {
+                let t = python_literals_to_json(text);
+                match t {
+                    Cow::Owned(ref s) => parse(s),
+                    Cow::Borrowed(_) => Err(first),
+                }
+                .map_err(|e| EvalError::Json {
+                    source_name: source_name.into(),
+                    line: e.line(),
+                    column: e.column(),
+                    message: e.to_string(),
+                })?
+            }
+        };
+        let mut results = EvalBoxes::new();
+        for (token, boxes) in raw.results {
+            if results.contains(&token) {
+                return Err(EvalError::DuplicateSample {
+                    sample_token: token,
+                });
+            }
+            let mut out = Vec::with_capacity(boxes.len());
+            for (index, r) in boxes.into_iter().enumerate() {
+                if r.sample_token != token {
+                    return Err(EvalError::TokenMismatch {
+                        sample_token: token,
+                        index,
+                        box_token: r.sample_token,
+                    });
+                }
+                let score = match r.detection_score {
+                    None => -1.0,
+                    Some(v) => v.unwrap_or(f64::NAN),
+                };
+                out.push(EvalBox {
+                    translation: array(&r.translation, &token, index, "translation")?,
+                    size: array(&r.size, &token, index, "size")?,
+                    rotation: array(&r.rotation, &token, index, "rotation")?,
+                    velocity: array(&r.velocity, &token, index, "velocity")?,
+                    ego_translation: [0.0; 3],
+                    // Python's int() truncates toward zero.
+                    num_pts: r.num_pts.map(|n| n.trunc() as i64).unwrap_or(-1),
+                    detection_name: r.detection_name,
+                    detection_score: score,
+                    attribute_name: r.attribute_name,
+                    visibility: r.visibility,
+                    sample_token: r.sample_token,
+                });
+            }
+            results.add_boxes(&token, out);
+        }
+        Ok(Self {
+            meta: raw.meta,
+            results,
+        })
+    }
+
+    /// Reads a submission file.
+    pub fn read(path: &Path) -> Result<Self, EvalError> {
+        let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_json_str(&text, &path.display().to_string())
+    }
+
+    /// The submission as JSON: one line per sample, unknown velocities as `NaN`.
+    pub fn to_json_string(&self) -> String {
+        let mut s = String::new();
+        let num = |s: &mut String, v: f64| {
+            if v.is_finite() {
+                let _ = write!(s, "{v:?}");
+            } else if v.is_nan() {
+                s.push_str("NaN");
+            } else if v > 0.0 {
+                s.push_str("Infinity");
+            } else {
+                s.push_str("-Infinity");
+            }
+        };
+        let arr = |s: &mut String, v: &[f64]| {
+            s.push('[');
+            for (k, &x) in v.iter().enumerate() {
+                if k > 0 {
+                    s.push_str(", ");
+                }
+                num(s, x);
+            }
+            s.push(']');
+        };
+        let string = |v: &str| serde_json::to_string(v).expect("strings serialise");
+        s.push_str("{\"meta\": ");
+        s.push_str(&serde_json::to_string(&self.meta).expect("meta serialises"));
+        s.push_str(",\n\"results\": {");
+        for (k, (token, boxes)) in self.results.iter().enumerate() {
+            if k > 0 {
+                s.push(',');
+            }
+            let _ = write!(s, "\n{}: [", string(token));
+            for (j, b) in boxes.iter().enumerate() {
+                if j > 0 {
+                    s.push_str(", ");
+                }
+                let _ = write!(
+                    s,
+                    "{{\"sample_token\": {}, \"translation\": ",
+                    string(&b.sample_token)
+                );
+                arr(&mut s, &b.translation);
+                s.push_str(", \"size\": ");
+                arr(&mut s, &b.size);
+                s.push_str(", \"rotation\": ");
+                arr(&mut s, &b.rotation);
+                s.push_str(", \"velocity\": ");
+                arr(&mut s, &b.velocity);
+                let _ = write!(
+                    s,
+                    ", \"detection_name\": {}, \"detection_score\": ",
+                    string(&b.detection_name)
+                );
+                num(&mut s, b.detection_score);
+                let _ = write!(s, ", \"attribute_name\": {}", string(&b.attribute_name));
+                if let Some(v) = b.visibility {
+                    let _ = write!(s, ", \"visibility\": {v}");
+                }
+                s.push('}');
+            }
+            s.push(']');
+        }
+        s.push_str("\n}}\n");
+        s
+    }
+
+    /// Writes the submission atomically.
+    pub fn write(&self, path: &Path) -> Result<(), EvalError> {
+        hyperdet_data::atomic::write_atomic(path, self.to_json_string().as_bytes()).map_err(
+            |source| EvalError::Io {
+                path: path.to_path_buf(),
+                source,
+            },
+        )
+    }
+
+    /// Checks the predictions against `cfg` ([`validate_predictions`]).
+    pub fn validate(&self, cfg: &DetectionConfig) -> Result<(), EvalError> {
+        validate_predictions(&self.results, cfg)
+    }
+}
+
+/// Checks predicted boxes before evaluation, naming the sample, box and field at fault:
+/// at most `cfg.max_boxes_per_sample` boxes per sample, a class of `cfg`, an attribute of `cfg`
+/// or "", each box listed under its own sample token, and finite score, translation, size and
+/// rotation (the devkit rejects NaN only; infinities are rejected here too). Sizes must be
+/// positive (the devkit asserts this only when such a box is matched). Velocities may be NaN
+/// (unknown), as in the devkit, but not infinite.
+pub fn validate_predictions(pred: &EvalBoxes, cfg: &DetectionConfig) -> Result<(), EvalError> {
+    for (token, boxes) in pred.iter() {
+        if boxes.len() > cfg.max_boxes_per_sample {
+            return Err(EvalError::TooManyBoxes {
+                sample_token: token.into(),
+                count: boxes.len(),
+                max: cfg.max_boxes_per_sample,
+            });
+        }
+        for (index, b) in boxes.iter().enumerate() {
+            let at = |field: &'static str, value: f64| EvalError::NonFinite {
+                sample_token: token.into(),
+                index,
+                field,
+                value,
+            };
+            if b.sample_token != token {
+                return Err(EvalError::TokenMismatch {
+                    sample_token: token.into(),
+                    index,
+                    box_token: b.sample_token.clone(),
+                });
+            }
+            if cfg.class_index(&b.detection_name).is_none() {
+                return Err(EvalError::UnknownClass {
+                    sample_token: token.into(),
+                    index,
+                    name: b.detection_name.clone(),
+                });
+            }
+            if !b.attribute_name.is_empty() && !cfg.attribute_names.contains(&b.attribute_name) {
+                return Err(EvalError::UnknownAttribute {
+                    sample_token: token.into(),
+                    index,
+                    name: b.attribute_name.clone(),
+                });
+            }
+            if !b.detection_score.is_finite() {
+                return Err(at("detection_score", b.detection_score));
+            }
+            let fields: [(&'static str, &[f64]); 3] = [
+                ("translation", &b.translation),
+                ("size", &b.size),
+                ("rotation", &b.rotation),
+            ];
+            for (field, v) in fields {
+                if let Some(&x) = v.iter().find(|x| !x.is_finite()) {
+                    return Err(at(field, x));
+                }
+            }
+            if let Some(&x) = b.velocity.iter().find(|x| x.is_infinite()) {
+                return Err(at("velocity", x));
+            }
+            if b.size.iter().any(|&s| s <= 0.0) {
+                return Err(EvalError::NonPositiveSize {
+                    sample_token: token.into(),
+                    index,
+                    size: b.size,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ONE: &str = r#"{"meta": {"use_camera": false, "use_lidar": false, "use_radar": true,
+        "use_map": false, "use_external": false, "note": "x"},
+      "results": {"b": [], "a": [{"sample_token": "a", "translation": [1, 2, 3],
+        "size": [2, 4, 1.5], "rotation": [1, 0, 0, 0], "velocity": [NaN, 0.5],
+        "detection_name": "car", "detection_score": 0.5, "attribute_name": "vehicle.moving",
+        "ego_translation": [0, 0, 0], "extra": "ignored"}]}}"#;
+
+    #[test]
+    fn reads_python_json_in_order_with_nan() {
+        let s = Submission::from_json_str(ONE, "one").unwrap();
+        assert!(s.meta.use_radar && !s.meta.use_lidar);
+        assert_eq!(s.meta.extra["note"], "x");
+        assert_eq!(
+            s.results.sample_tokens().collect::<Vec<_>>(),
+            vec!["b", "a"]
+        );
+        let b = &s.results.get("a")[0];
+        assert!(b.velocity[0].is_nan() && b.velocity[1] == 0.5);
+        assert_eq!(b.num_pts, -1);
+        s.validate(&DetectionConfig::truckscenes_cvpr_2024())
+            .unwrap();
+        // Round trip through our writer.
+        let back = Submission::from_json_str(&s.to_json_string(), "back").unwrap();
+        assert_eq!(
+            back.results.sample_tokens().collect::<Vec<_>>(),
+            vec!["b", "a"]
+        );
+        let c = &back.results.get("a")[0];
+        assert!(c.velocity[0].is_nan());
+        assert_eq!(
+            (c.translation, c.detection_score),
+            (b.translation, b.detection_score)
+        );
+    }
+
+    #[test]
+    fn structural_errors_are_typed() {
+        let e = Submission::from_json_str(r#"{"results": {}}"#, "f.json").unwrap_err();
+        assert!(
+            matches!(e, EvalError::Json { .. }) && e.to_string().contains("meta"),
+            "{e}"
+        );
+        let dup = r#"{"meta": {}, "results": {"a": [], "a": []}}"#;
+        assert!(Submission::from_json_str(dup, "d").is_err());
+        let short = ONE.replace("[1, 2, 3]", "[1, 2]");
+        let e = Submission::from_json_str(&short, "s").unwrap_err();
+        assert!(
+            matches!(
+                e,
+                EvalError::BadLength {
+                    field: "translation",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let moved = ONE.replace(r#""sample_token": "a""#, r#""sample_token": "b""#);
+        let e = Submission::from_json_str(&moved, "m").unwrap_err();
+        assert!(matches!(e, EvalError::TokenMismatch { .. }), "{e}");
+        let inf = ONE.replace("0.5, \"attr", "Infinity, \"attr");
+        let e = Submission::from_json_str(&inf, "i").unwrap_err();
+        assert!(matches!(e, EvalError::Json { .. }), "{e}");
+    }
+
+    #[test]
+    fn value_errors_name_sample_and_field() {
+        let cfg = DetectionConfig::truckscenes_cvpr_2024();
+        let nan_score = ONE.replace("\"detection_score\": 0.5", "\"detection_score\": NaN");
+        let e = Submission::from_json_str(&nan_score, "n")
+            .unwrap()
+            .validate(&cfg)
+            .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                EvalError::NonFinite {
+                    field: "detection_score",
+                    ..
+                }
+            ) && e.to_string().contains("\"a\""),
+            "{e}"
+        );
+        let unknown = ONE.replace("\"car\"", "\"tram\"");
+        let e = Submission::from_json_str(&unknown, "u")
+            .unwrap()
+            .validate(&cfg)
+            .unwrap_err();
+        assert!(matches!(e, EvalError::UnknownClass { .. }) && e.to_string().contains("tram"));
+        let attr = ONE.replace("vehicle.moving", "vehicle.flying");
+        let e = Submission::from_json_str(&attr, "a")
+            .unwrap()
+            .validate(&cfg)
+            .unwrap_err();
+        assert!(matches!(e, EvalError::UnknownAttribute { .. }));
+        // Any known attribute is accepted for any class, as the devkit does.
+        let other = ONE.replace("vehicle.moving", "pedestrian.moving");
+        Submission::from_json_str(&other, "o")
+            .unwrap()
+            .validate(&cfg)
+            .unwrap();
+        let zero = ONE.replace("[2, 4, 1.5]", "[2, 0, 1.5]");
+        let e = Submission::from_json_str(&zero, "z")
+            .unwrap()
+            .validate(&cfg)
+            .unwrap_err();
+        assert!(matches!(e, EvalError::NonPositiveSize { .. }));
+        let no_score = ONE.replace("\"detection_score\": 0.5,", "");
+        let s = Submission::from_json_str(&no_score, "ns").unwrap();
+        assert_eq!(s.results.get("a")[0].detection_score, -1.0);
+    }
+
+    #[test]
+    fn too_many_boxes() {
+        let cfg = DetectionConfig::truckscenes_cvpr_2024();
+        let mut s = Submission::new(Meta::radar_only());
+        let b = EvalBox::new("a", [0.0; 3], [1.0; 3], [1.0, 0.0, 0.0, 0.0], "car");
+        s.results.add_boxes("a", vec![b.clone(); 500]);
+        s.validate(&cfg).unwrap();
+        s.results.add_boxes("a", [b]);
+        let e = s.validate(&cfg).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                EvalError::TooManyBoxes {
+                    count: 501,
+                    max: 500,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+}

@@ -1,0 +1,33 @@
+//! Sparse convolution on burn, for the radar detectors' backbones (OpenPCDet's spconv layers,
+//! ALGORITHMS.md section 7).
+//!
+//! A [`SparseTensor`] is a feature matrix `[N, C]` (a burn tensor, autodiff like any other)
+//! over [`Sites`]: `N` active cells `(batch, [z,] y, x)` of a grid. Layers:
+//! - [`SparseConv`] (built by [`SparseConvConfig`]): submanifold or regular (strided), 2D or
+//!   3D, any kernel / stride / padding / dilation; rules built once per indice key
+//!   ([`rules`]), three interchangeable [`Formulation`]s;
+//! - [`SparseBatchNorm`] over active sites, [`SparseTensor::relu`], [`SparseTensor::add`]
+//!   (residual);
+//! - BEV: [`SparseTensor::to_dense`], [`SparseTensor::height_compression`] (CenterPoint),
+//!   [`SparseTensor::collapse_z`] and [`merge_to_bev`] (VoxelNeXt's sparse BEV).
+//!
+//! Not here: voxelization (points to sites), the backbones themselves.
+
+pub mod bev;
+pub mod conv;
+pub mod error;
+pub mod geometry;
+pub mod hash;
+pub mod norm;
+pub mod rules;
+pub mod sites;
+pub mod tensor;
+
+pub use bev::merge_to_bev;
+pub use conv::{ConvSpec, Formulation, SparseConv, SparseConvConfig};
+pub use error::SparseError;
+pub use geometry::{ConvGeometry, ConvKind};
+pub use norm::{SparseBatchNorm, SparseBatchNormConfig};
+pub use rules::{RuleBook, RuleCache};
+pub use sites::Sites;
+pub use tensor::{SparseTensor, SparseTensor2, SparseTensor3};

@@ -1,0 +1,427 @@
+//! Rule books: for each output site of a layer, the input row each kernel offset reads.
+//!
+//! A rule book is built on the host from the sites alone (no tensor, outside the autodiff
+//! graph), in O(n K) hash lookups, once per layer geometry and input site set, and shared by
+//! every layer that names the same indice key (spconv's `indice_key`): a VoxelNeXt stage's four
+//! submanifold convolutions share one. The device index tensors each formulation needs
+//! (ALGORITHMS.md section 7: (a) pairs per offset, (b) a neighbour table) are made on first use
+//! and kept with it.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use burn::tensor::{DType, Device, Int, Tensor, TensorData};
+use rayon::prelude::*;
+
+use super::error::SparseError;
+use super::geometry::{ConvGeometry, ConvKind};
+use super::hash::Packing;
+use super::sites::Sites;
+
+/// The rules of one layer over one input site set.
+pub struct RuleBook<const S: usize> {
+    geometry: ConvGeometry<S>,
+    in_len: usize,
+    out_sites: Arc<Sites<S>>,
+    /// `neighbours[o * K + k]`: the input row offset `k` of output `o` reads, `in_len` where
+    /// that cell is inactive (the sentinel: formulation (b) reads a zero row there).
+    neighbours: Vec<u32>,
+    table: OnceLock<Tensor<1, Int>>,
+    pairs: OnceLock<OffsetPairs>,
+    padded: OnceLock<Option<PaddedPairs>>,
+}
+
+/// Formulation (a), one product per offset: the (input, output) rows of each offset that has
+/// any, the identity offset of a submanifold layer left out (it is one plain product).
+pub struct OffsetPairs {
+    pub offsets: Vec<OffsetRule>,
+}
+
+/// The pairs of one kernel offset.
+pub struct OffsetRule {
+    pub offset: usize,
+    pub input: Tensor<1, Int>,
+    pub output: Tensor<1, Int>,
+    pub len: usize,
+}
+
+/// Formulation (a) batched: the pairs of each offset (identity left out) padded to the largest
+/// offset, `[offsets.len() * width]` row-major, padding reading the zero row `in_len` and
+/// writing the discarded row `out_len`.
+pub struct PaddedPairs {
+    /// The kernel offsets in the batch, as an index into the weight's first axis.
+    pub offsets: Tensor<1, Int>,
+    pub num_offsets: usize,
+    pub width: usize,
+    pub input: Tensor<1, Int>,
+    pub output: Tensor<1, Int>,
+}
+
+fn int_tensor(v: Vec<i64>, device: &Device) -> Tensor<1, Int> {
+    let n = v.len();
+    Tensor::from_data(TensorData::new(v, [n]), (device, DType::I64))
+}
+
+impl<const S: usize> RuleBook<S> {
+    /// Builds the rules of `geometry` over `input`.
+    pub fn build(input: &Arc<Sites<S>>, geometry: ConvGeometry<S>) -> Result<Self, SparseError> {
+        let out_shape = geometry.output_shape(input.spatial_shape())?;
+        let k = geometry.kernel_volume();
+        let disp = geometry.displacements();
+        let in_len = input.len();
+        let sentinel = in_len as u32;
+        let out_sites = match geometry.kind {
+            ConvKind::Submanifold => None,
+            ConvKind::Regular => Some(Arc::new(regular_output_sites(
+                input, &geometry, &disp, out_shape,
+            )?)),
+        };
+        let (out_coords, out_batch) = match &out_sites {
+            Some(o) => (o.coords(), o.batch()),
+            None => (input.coords(), input.batch()),
+        };
+        let stride = geometry.stride;
+        let mut neighbours = vec![sentinel; out_coords.len() * k];
+        let fill = |(o, row): (usize, &mut [u32])| {
+            let c = out_coords[o];
+            let b = out_batch[o];
+            for (slot, d) in row.iter_mut().zip(&disp) {
+                let mut at = [0i64; S];
+                for axis in 0..S {
+                    let base = match geometry.kind {
+                        ConvKind::Submanifold => i64::from(c[axis]),
+                        ConvKind::Regular => i64::from(c[axis]) * stride[axis] as i64,
+                    };
+                    at[axis] = base + d[axis];
+                }
+                if let Some(r) = input.find(b, at) {
+                    *slot = r as u32;
+                }
+            }
+        };
+        if neighbours.len() >= 1 << 14 {
+            neighbours
+                .par_chunks_mut(k.max(1))
+                .enumerate()
+                .for_each(fill);
+        } else {
+            neighbours.chunks_mut(k.max(1)).enumerate().for_each(fill);
+        }
+        // A submanifold layer's output shares the input's sites (and so its cache entries).
+        let out_sites = out_sites.unwrap_or_else(|| Arc::clone(input));
+        Ok(Self {
+            geometry,
+            in_len,
+            out_sites,
+            neighbours,
+            table: OnceLock::new(),
+            pairs: OnceLock::new(),
+            padded: OnceLock::new(),
+        })
+    }
+
+    /// The geometry the rules were built for.
+    pub fn geometry(&self) -> &ConvGeometry<S> {
+        &self.geometry
+    }
+
+    /// The output sites (for a submanifold layer, the input's coordinates).
+    pub fn out_sites(&self) -> &Arc<Sites<S>> {
+        &self.out_sites
+    }
+
+    /// Rows of the input the rules were built over.
+    pub fn in_len(&self) -> usize {
+        self.in_len
+    }
+
+    /// Rows of the output.
+    pub fn out_len(&self) -> usize {
+        self.out_sites.len()
+    }
+
+    /// The host neighbour table, `[out_len * K]`, `in_len` for an inactive cell.
+    pub fn neighbours(&self) -> &[u32] {
+        &self.neighbours
+    }
+
+    /// Number of (input, output) pairs, over all offsets.
+    pub fn num_pairs(&self) -> usize {
+        let s = self.in_len as u32;
+        self.neighbours.iter().filter(|&&v| v != s).count()
+    }
+
+    /// Formulation (b): the neighbour table as one index tensor.
+    pub fn table(&self, device: &Device) -> &Tensor<1, Int> {
+        self.table.get_or_init(|| {
+            int_tensor(
+                self.neighbours.iter().map(|&v| i64::from(v)).collect(),
+                device,
+            )
+        })
+    }
+
+    fn pair_lists(&self) -> Vec<(usize, Vec<i64>, Vec<i64>)> {
+        let k = self.geometry.kernel_volume();
+        let identity = self.geometry.identity_offset();
+        let sentinel = self.in_len as u32;
+        let nb = &self.neighbours;
+        let out_len = self.out_len();
+        let collect = |off: usize| {
+            let mut input = Vec::new();
+            let mut output = Vec::new();
+            for o in 0..out_len {
+                let r = nb[o * k + off];
+                if r != sentinel {
+                    input.push(i64::from(r));
+                    output.push(o as i64);
+                }
+            }
+            (off, input, output)
+        };
+        let offsets: Vec<usize> = (0..k).filter(|&o| Some(o) != identity).collect();
+        let lists: Vec<_> = if nb.len() >= 1 << 14 {
+            offsets.into_par_iter().map(collect).collect()
+        } else {
+            offsets.into_iter().map(collect).collect()
+        };
+        lists
+            .into_iter()
+            .filter(|(_, i, _)| !i.is_empty())
+            .collect()
+    }
+
+    /// Formulation (a): the pairs per offset.
+    pub fn offset_pairs(&self, device: &Device) -> &OffsetPairs {
+        self.pairs.get_or_init(|| OffsetPairs {
+            offsets: self
+                .pair_lists()
+                .into_iter()
+                .map(|(offset, input, output)| OffsetRule {
+                    offset,
+                    len: input.len(),
+                    input: int_tensor(input, device),
+                    output: int_tensor(output, device),
+                })
+                .collect(),
+        })
+    }
+
+    /// Formulation (a) batched: the pairs padded to one width; `None` when no offset but the
+    /// identity has pairs.
+    pub fn padded_pairs(&self, device: &Device) -> Option<&PaddedPairs> {
+        self.padded
+            .get_or_init(|| {
+                let lists = self.pair_lists();
+                let width = lists.iter().map(|(_, i, _)| i.len()).max()?;
+                let n = lists.len();
+                let mut input = vec![self.in_len as i64; n * width];
+                let mut output = vec![self.out_len() as i64; n * width];
+                for (j, (_, i, o)) in lists.iter().enumerate() {
+                    input[j * width..j * width + i.len()].copy_from_slice(i);
+                    output[j * width..j * width + o.len()].copy_from_slice(o);
+                }
+                Some(PaddedPairs {
+                    offsets: int_tensor(lists.iter().map(|(k, _, _)| *k as i64).collect(), device),
+                    num_offsets: n,
+                    width,
+                    input: int_tensor(input, device),
+                    output: int_tensor(output, device),
+                })
+            })
+            .as_ref()
+    }
+}
+
+/// The output sites of a regular layer: every output cell some active input reaches, sorted
+/// by `(batch, axis 0, axis 1, ...)`.
+fn regular_output_sites<const S: usize>(
+    input: &Sites<S>,
+    geometry: &ConvGeometry<S>,
+    disp: &[[i64; S]],
+    out_shape: [usize; S],
+) -> Result<Sites<S>, SparseError> {
+    let packing = Packing::new(out_shape, input.batch_size())?;
+    let candidates = |(b, c): (&u32, &[i32; S])| {
+        let mut keys = Vec::with_capacity(disp.len());
+        'offsets: for d in disp {
+            let mut o = [0i32; S];
+            for axis in 0..S {
+                // o * stride + d = c  =>  o = (c - d) / stride when it divides.
+                let t = i64::from(c[axis]) - d[axis];
+                let s = geometry.stride[axis] as i64;
+                if t < 0 || t % s != 0 || t / s >= out_shape[axis] as i64 {
+                    continue 'offsets;
+                }
+                o[axis] = (t / s) as i32;
+            }
+            keys.push(packing.pack(*b, o));
+        }
+        keys
+    };
+    let mut keys: Vec<u64> = if input.len() >= 1 << 10 {
+        input
+            .batch()
+            .par_iter()
+            .zip(input.coords().par_iter())
+            .flat_map_iter(candidates)
+            .collect()
+    } else {
+        input
+            .batch()
+            .iter()
+            .zip(input.coords())
+            .flat_map(candidates)
+            .collect()
+    };
+    keys.par_sort_unstable();
+    keys.dedup();
+    Ok(Sites::from_keys(
+        &keys,
+        packing,
+        out_shape,
+        input.batch_size(),
+    ))
+}
+
+/// The rule books of one forward pass, keyed by `(indice key, input sites)`; shared by every
+/// tensor derived from one input (see [`super::SparseTensor`]).
+#[derive(Default)]
+pub struct RuleCache<const S: usize> {
+    books: Mutex<HashMap<(String, u64), Arc<RuleBook<S>>>>,
+    builds: AtomicUsize,
+}
+
+impl<const S: usize> std::fmt::Debug for RuleCache<S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RuleCache")
+            .field("books", &self.len())
+            .field("builds", &self.builds())
+            .finish()
+    }
+}
+
+impl<const S: usize> RuleCache<S> {
+    /// The rules of `geometry` over `sites`: from the cache when `key` names rules built over
+    /// the same sites (an error when those were built for another geometry), built otherwise.
+    pub fn rules(
+        &self,
+        key: Option<&str>,
+        sites: &Arc<Sites<S>>,
+        geometry: ConvGeometry<S>,
+    ) -> Result<Arc<RuleBook<S>>, SparseError> {
+        let Some(key) = key else {
+            self.builds.fetch_add(1, Ordering::Relaxed);
+            return Ok(Arc::new(RuleBook::build(sites, geometry)?));
+        };
+        let slot = (key.to_string(), sites.id());
+        if let Some(book) = self.lock().get(&slot) {
+            if book.geometry != geometry {
+                return Err(SparseError::IndiceKeyConflict {
+                    key: key.to_string(),
+                    built: format!("{:?}", book.geometry),
+                    requested: format!("{geometry:?}"),
+                });
+            }
+            return Ok(Arc::clone(book));
+        }
+        // Built outside the lock: a layer's rules take milliseconds and nothing else waits on
+        // this key in one forward pass.
+        self.builds.fetch_add(1, Ordering::Relaxed);
+        let book = Arc::new(RuleBook::build(sites, geometry)?);
+        self.lock().insert(slot, Arc::clone(&book));
+        Ok(book)
+    }
+
+    /// Number of cached rule books.
+    pub fn len(&self) -> usize {
+        self.lock().len()
+    }
+
+    /// Whether nothing is cached.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// How many rule books were built through this cache (cached or not).
+    pub fn builds(&self) -> usize {
+        self.builds.load(Ordering::Relaxed)
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<(String, u64), Arc<RuleBook<S>>>> {
+        // A poisoned lock only means another thread panicked mid-insert; the map is still valid.
+        self.books.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn geometry<const S: usize>(kind: ConvKind, k: usize, s: usize, p: usize) -> ConvGeometry<S> {
+        ConvGeometry::resolve(kind, &[k], &[s], &[p], &[1]).unwrap()
+    }
+
+    #[test]
+    fn submanifold_table_matches_a_brute_force_scan() {
+        let rows: Vec<[i32; 3]> = vec![[0, 0, 0], [0, 0, 1], [0, 1, 1], [0, 3, 3], [1, 0, 1]];
+        let sites = Arc::new(Sites::<2>::from_byx(&rows, [4, 4], 2).unwrap());
+        let g = geometry::<2>(ConvKind::Submanifold, 3, 1, 1);
+        let book = RuleBook::build(&sites, g).unwrap();
+        assert_eq!(book.out_len(), rows.len());
+        for (o, ro) in rows.iter().enumerate() {
+            for (k, d) in g.displacements().iter().enumerate() {
+                let want = rows
+                    .iter()
+                    .position(|ri| {
+                        ri[0] == ro[0]
+                            && i64::from(ri[1]) == i64::from(ro[1]) + d[0]
+                            && i64::from(ri[2]) == i64::from(ro[2]) + d[1]
+                    })
+                    .unwrap_or(rows.len());
+                assert_eq!(book.neighbours()[o * 9 + k] as usize, want, "o {o} k {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn regular_output_sites_are_sorted_and_reached() {
+        let rows: Vec<[i32; 3]> = vec![[0, 4, 4], [0, 0, 0], [1, 2, 3]];
+        let sites = Arc::new(Sites::<2>::from_byx(&rows, [5, 5], 2).unwrap());
+        let book = RuleBook::build(&sites, geometry::<2>(ConvKind::Regular, 3, 2, 1)).unwrap();
+        let out = book.out_sites();
+        assert_eq!(out.spatial_shape(), [3, 3]);
+        // (4, 4): o = (4 + 1 - k) / 2 for k in {1} -> 2 only ({0, 2} odd). (0, 0): o = 0
+        // (k = 1). (2, 3): y o = 1 (k = 1), x o in {1 (k = 2), 2 (k = 0)}.
+        let got: Vec<(u32, [i32; 2])> = out
+            .batch()
+            .iter()
+            .copied()
+            .zip(out.coords().iter().copied())
+            .collect();
+        assert_eq!(
+            got,
+            vec![(0, [0, 0]), (0, [2, 2]), (1, [1, 1]), (1, [1, 2])]
+        );
+    }
+
+    #[test]
+    fn a_key_reuses_its_rules_and_refuses_another_geometry() {
+        let sites = Arc::new(Sites::<2>::from_byx(&[[0, 1, 1], [0, 1, 2]], [4, 4], 1).unwrap());
+        let cache = RuleCache::<2>::default();
+        let g3 = geometry::<2>(ConvKind::Submanifold, 3, 1, 1);
+        let a = cache.rules(Some("subm1"), &sites, g3).unwrap();
+        let b = cache.rules(Some("subm1"), &sites, g3).unwrap();
+        assert!(Arc::ptr_eq(&a, &b));
+        assert_eq!(cache.builds(), 1);
+        let g5 = geometry::<2>(ConvKind::Submanifold, 5, 1, 2);
+        assert!(matches!(
+            cache.rules(Some("subm1"), &sites, g5),
+            Err(SparseError::IndiceKeyConflict { .. })
+        ));
+        cache.rules(None, &sites, g5).unwrap();
+        assert_eq!(cache.builds(), 2);
+        assert_eq!(cache.len(), 1);
+    }
+}

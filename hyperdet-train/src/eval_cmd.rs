@@ -1,0 +1,159 @@
+//! `hyperdet eval`: scores a detection submission on a split of a dataset with one of the
+//! evaluation protocols of `hyperdet_det::eval` (FORMATS.md sections 2-3), prints the summary
+//! as a table (or JSON) and optionally writes it as JSON.
+//!
+//! Protocols:
+//! - `truckscenes`: truckscenes-devkit 1.2.0 `detection_cvpr_2024` (150 m / 75 m class ranges);
+//!   boxes in the global frame.
+//! - `truckscenes-50m`: the same with every class range 50 m (the paper's setting).
+//! - `omnihd`: OmniHD-Scenes mAP / ODS on a **TruckScenes-format** root (the synthetic world,
+//!   say; no OmniHD-format reader exists yet). What is loaded: every annotation of the split's
+//!   samples whose category has an OmniHD class (see
+//!   `hyperdet_det::eval::omnihd::truckscenes_category_to_class`: car, large_vehicle, pedestrian,
+//!   and cycles with a rider as rider), moved into the ego frame of the sample's `LIDAR_LEFT`
+//!   keyframe pose (centre, rotation and velocity), all counted as visible. Predictions must be
+//!   in that same ego frame; the protocol keeps boxes with `|x| <= 60`, `|y| <= 40` m.
+//!
+//! The JSON written has the shape of the devkit's `metrics_summary.json` (plus `score_name`,
+//! `score`, and the submission's `meta`), NaN as `null`.
+
+use anyhow::{Context, Result};
+use hyperdet_data::Dataset;
+use hyperdet_det::eval::{
+    DetectionConfig, Submission, Summary, evaluate_omnihd, evaluate_truckscenes,
+    load_gt_truckscenes_ego,
+};
+use std::path::{Path, PathBuf};
+
+/// The evaluation protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Protocol {
+    /// TruckScenes with every class range 50 m (the paper's "within 50 m").
+    #[value(name = "truckscenes-50m")]
+    TruckScenes50m,
+    /// TruckScenes, official `detection_cvpr_2024` ranges.
+    #[value(name = "truckscenes")]
+    TruckScenes,
+    /// OmniHD-Scenes mAP / ODS, ego-frame boxes.
+    #[value(name = "omnihd")]
+    OmniHd,
+}
+
+impl Protocol {
+    /// The protocol's evaluation settings.
+    pub fn config(self) -> DetectionConfig {
+        match self {
+            Protocol::TruckScenes50m => DetectionConfig::truckscenes_within_50m(),
+            Protocol::TruckScenes => DetectionConfig::truckscenes_cvpr_2024(),
+            Protocol::OmniHd => DetectionConfig::omnihd(),
+        }
+    }
+
+    /// The name given on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::TruckScenes50m => "truckscenes-50m",
+            Protocol::TruckScenes => "truckscenes",
+            Protocol::OmniHd => "omnihd",
+        }
+    }
+}
+
+/// Arguments of `hyperdet eval`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalArgs {
+    /// Dataset root in the TruckScenes format (the folder holding `v1.x-<split>/`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Version directory (default: auto-detected as the devkit does).
+    #[arg(long)]
+    pub version: Option<String>,
+    /// Split to evaluate (`val`, `mini_val`, or a split of the dataset's `splits.json`).
+    #[arg(long)]
+    pub split: String,
+    /// Submission JSON: `{"meta": {...}, "results": {sample_token: [box, ...]}}`; boxes in the
+    /// global frame for the TruckScenes protocols, in the keyframe ego frame for `omnihd`.
+    #[arg(long)]
+    pub results: PathBuf,
+    /// Evaluation protocol.
+    #[arg(long, value_enum)]
+    pub protocol: Protocol,
+    /// Print the summary as JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write the summary JSON to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// What an evaluation produced.
+#[derive(Debug, Clone)]
+pub struct EvalOutcome {
+    pub summary: Summary,
+    /// The summary JSON with the submission's `meta` added.
+    pub json: serde_json::Value,
+}
+
+/// Evaluates `args.results` on `args.split` of `args.data` under `args.protocol`.
+pub fn evaluate(args: &EvalArgs) -> Result<EvalOutcome> {
+    let ds = match &args.version {
+        Some(v) => Dataset::open_version(&args.data, v),
+        None => Dataset::open(&args.data),
+    }
+    .with_context(|| format!("opening dataset {}", args.data.display()))?;
+    let sub = Submission::read(&args.results)
+        .with_context(|| format!("reading results {}", args.results.display()))?;
+    let cfg = args.protocol.config();
+    let summary = match args.protocol {
+        Protocol::TruckScenes | Protocol::TruckScenes50m => {
+            evaluate_truckscenes(&ds, &args.split, &sub, &cfg)
+        }
+        Protocol::OmniHd => load_gt_truckscenes_ego(&ds, &args.split)
+            .and_then(|gt| evaluate_omnihd(&gt, &sub.results, &cfg)),
+    }
+    .with_context(|| {
+        format!(
+            "evaluating {} on split {:?} of {} ({} protocol)",
+            args.results.display(),
+            args.split,
+            args.data.display(),
+            args.protocol.name()
+        )
+    })?;
+    let mut json: serde_json::Value =
+        serde_json::from_str(&summary.to_json_pretty()).context("re-reading the summary JSON")?;
+    if let serde_json::Value::Object(m) = &mut json {
+        m.insert(
+            "meta".into(),
+            serde_json::to_value(&sub.meta).context("submission meta")?,
+        );
+    }
+    Ok(EvalOutcome { summary, json })
+}
+
+/// Writes the summary JSON atomically.
+pub fn write_summary(path: &Path, json: &serde_json::Value) -> Result<()> {
+    let text = serde_json::to_string_pretty(json).context("serialising the summary")?;
+    hyperdet_data::atomic::write_atomic(path, format!("{text}\n").as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// The whole subcommand: evaluate, print, write.
+pub fn main(args: &EvalArgs) -> Result<()> {
+    let out = evaluate(args)?;
+    if let Some(path) = &args.out {
+        write_summary(path, &out.json)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out.json)?);
+    } else {
+        println!(
+            "{} on split {} ({} protocol)",
+            args.results.display(),
+            args.split,
+            args.protocol.name()
+        );
+        print!("{}", out.summary.render());
+    }
+    Ok(())
+}

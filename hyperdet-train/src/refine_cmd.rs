@@ -1,0 +1,444 @@
+//! `hyperdet refine`, `hyperdet quality` and `hyperdet bench refine`: radar refinement and
+//! pseudo-radar targets for every keyframe into a cache, the Table 2 analog, and per-step
+//! timings (paper Sec. 3.3-3.4).
+
+use anyhow::{Context, Result, bail};
+use hyperdet_data::refine::{
+    QualityConfig, QualityCounts, RefineConfig, TargetConfig, build_targets, frame_counts,
+    lidar_in_range, refine,
+};
+use hyperdet_data::{Dataset, Frame, FrameOptions};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Everything `refine` and `quality` read from a config file (all sections optional).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineJobConfig {
+    pub refine: RefineConfig,
+    pub targets: TargetConfig,
+    pub quality: QualityConfig,
+}
+
+impl RefineJobConfig {
+    /// Reads a TOML file; unknown keys and impossible values are errors naming the key.
+    pub fn load(path: Option<&Path>) -> Result<Self> {
+        let cfg: Self = match path {
+            None => Self::default(),
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading config {}", p.display()))?;
+                toml::from_str(&text).with_context(|| format!("config {}", p.display()))?
+            }
+        };
+        cfg.check()?;
+        Ok(cfg)
+    }
+
+    pub fn check(&self) -> Result<()> {
+        self.refine
+            .check()
+            .map_err(|e| anyhow::anyhow!("refine: {e}"))?;
+        self.targets.check().map_err(|e| anyhow::anyhow!("{e}"))?;
+        if !(self.quality.delta > 0.0 && self.quality.max_range > 0.0) {
+            bail!("quality.delta and quality.max_range must be positive");
+        }
+        Ok(())
+    }
+
+    /// A key that changes whenever a parameter that affects the cache changes.
+    pub fn cache_key(&self) -> String {
+        let s = serde_json::to_string(&(&self.refine, &self.targets)).expect("serialisable");
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in s.bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+        format!("{h:016x}")
+    }
+
+    fn frame_options(&self, lidar: bool) -> FrameOptions {
+        FrameOptions {
+            radar_window_s: self.refine.window_s,
+            load_lidar: lidar,
+            ..FrameOptions::default()
+        }
+    }
+}
+
+fn open(root: &Path) -> Result<Dataset> {
+    Dataset::open(root).with_context(|| format!("opening dataset {}", root.display()))
+}
+
+fn keyframes<'a>(ds: &'a Dataset, split: Option<&str>) -> Result<Vec<&'a str>> {
+    Ok(match split {
+        Some(s) => ds.split_keyframes(s)?,
+        None => ds.keyframes(),
+    })
+}
+
+fn bar(n: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(n as u64);
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} {elapsed_precise} eta {eta}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+#[derive(clap::Args)]
+pub struct RefineArgs {
+    /// Dataset root.
+    pub root: PathBuf,
+    /// Cache directory (one `<sample_token>.hdcl` per keyframe plus `manifest.json`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// TOML config with `[refine]`, `[targets]` sections (defaults: the paper's).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Only the keyframes of this split.
+    #[arg(long)]
+    pub split: Option<String>,
+    /// Skip the pseudo-radar targets (refined clouds only; no LiDAR is read).
+    #[arg(long)]
+    pub no_targets: bool,
+}
+
+/// The file of one keyframe in a refinement cache.
+pub fn cache_path(dir: &Path, sample_token: &str) -> PathBuf {
+    dir.join(format!("{sample_token}.hdcl"))
+}
+
+pub fn refine_main(a: &RefineArgs) -> Result<()> {
+    let cfg = RefineJobConfig::load(a.config.as_deref())?;
+    let ds = open(&a.root)?;
+    let keys = keyframes(&ds, a.split.as_deref())?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let key = cfg.cache_key();
+    let opts = cfg.frame_options(!a.no_targets);
+    let pb = bar(keys.len(), "refine");
+    let t0 = Instant::now();
+    let results: Vec<Result<(bool, usize, usize)>> = keys
+        .par_iter()
+        .map(|tok| {
+            let path = cache_path(&a.out, tok);
+            // Resume: an entry written with the same parameters is kept.
+            if let Ok((_, meta)) = hyperdet_data::cloud_file::read(&path)
+                && meta["cache_key"] == key.as_str()
+                && meta["targets"] == !a.no_targets
+            {
+                pb.inc(1);
+                return Ok((false, 0, 0));
+            }
+            let frame = ds
+                .frame(tok, &opts)
+                .with_context(|| format!("keyframe {tok}"))?;
+            let r = refine(&frame, &cfg.refine);
+            let n_ref = r.cloud.len();
+            let (cloud, tstats) = if a.no_targets {
+                (r.cloud, None)
+            } else {
+                let (c, s) = build_targets(&frame, &r.cloud, &cfg.targets)
+                    .with_context(|| format!("targets of keyframe {tok}"))?;
+                (c, Some(s))
+            };
+            let meta = serde_json::json!({
+                "sample_token": tok,
+                "scene": frame.scene_name,
+                "cache_key": key,
+                "targets": !a.no_targets,
+                "refined_points": n_ref,
+                "validate": r.validate,
+                "compensate": r.compensate,
+                "target_stats": tstats,
+            });
+            hyperdet_data::cloud_file::write(&path, &cloud, &meta)?;
+            pb.inc(1);
+            Ok((true, n_ref, cloud.len() - n_ref))
+        })
+        .collect();
+    pb.finish_and_clear();
+    let mut written = 0;
+    let mut refined = 0;
+    let mut pseudo = 0;
+    for r in results {
+        let (w, n, p) = r?;
+        written += usize::from(w);
+        refined += n;
+        pseudo += p;
+    }
+    let manifest = serde_json::json!({
+        "dataset": a.root,
+        "split": a.split,
+        "keyframes": keys,
+        "cache_key": key,
+        "targets": !a.no_targets,
+        "config": cfg,
+        "format": "hdcl",
+        "format_version": hyperdet_data::cloud_file::FORMAT_VERSION,
+    });
+    hyperdet_data::atomic::write_atomic(
+        &a.out.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest)?.as_bytes(),
+    )
+    .with_context(|| format!("writing {}", a.out.join("manifest.json").display()))?;
+    eprintln!(
+        "{} keyframes ({} written, {} reused) in {:.1} s; {} refined returns, {} pseudo points (new entries)",
+        keys.len(),
+        written,
+        keys.len() - written,
+        t0.elapsed().as_secs_f64(),
+        refined,
+        pseudo
+    );
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct QualityArgs {
+    pub root: PathBuf,
+    #[arg(long)]
+    pub split: Option<String>,
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The three stages of Table 2, with pooled counts.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct QualityReport {
+    pub keyframes: usize,
+    pub delta_m: f32,
+    pub max_range_m: f32,
+    pub accumulated: QualityCounts,
+    pub validated: QualityCounts,
+    pub compensated: QualityCounts,
+}
+
+/// The paper's Table 2 (TruckScenes).
+pub const PAPER_TABLE2: [(&str, f64, f64); 4] = [
+    ("unsupported ratio", 0.4349, 0.4118),
+    ("F-score", 0.6648, 0.6781),
+    ("FG/Box", 12.1246, 12.4612),
+    ("FG ratio", 0.0174, 0.0199),
+];
+
+pub fn quality_report(
+    ds: &Dataset,
+    keys: &[&str],
+    cfg: &RefineJobConfig,
+    progress: bool,
+) -> Result<QualityReport> {
+    let opts = cfg.frame_options(true);
+    let pb = if progress {
+        bar(keys.len(), "quality")
+    } else {
+        ProgressBar::hidden()
+    };
+    let per: Vec<Result<[QualityCounts; 3]>> = keys
+        .par_iter()
+        .map(|tok| {
+            let frame: Frame = ds
+                .frame(tok, &opts)
+                .with_context(|| format!("keyframe {tok}"))?;
+            let lidar = lidar_in_range(&frame, cfg.quality.max_range);
+            let stage = |validation: bool, compensation: bool| {
+                let rc = RefineConfig {
+                    validation,
+                    compensation,
+                    ..cfg.refine.clone()
+                };
+                frame_counts(&frame, &refine(&frame, &rc).cloud, &lidar, &cfg.quality)
+            };
+            let out = [stage(false, false), stage(true, false), stage(true, true)];
+            pb.inc(1);
+            Ok(out)
+        })
+        .collect();
+    pb.finish_and_clear();
+    let mut rep = QualityReport {
+        keyframes: keys.len(),
+        delta_m: cfg.quality.delta,
+        max_range_m: cfg.quality.max_range,
+        ..Default::default()
+    };
+    for r in per {
+        let [a, b, c] = r?;
+        rep.accumulated += a;
+        rep.validated += b;
+        rep.compensated += c;
+    }
+    Ok(rep)
+}
+
+pub fn render_quality(rep: &QualityReport) -> String {
+    let (a, v, c) = (
+        rep.accumulated.quality(),
+        rep.validated.quality(),
+        rep.compensated.quality(),
+    );
+    let mut s = format!(
+        "input quality over {} keyframes (delta {} m, within {} m; counts pooled)\n",
+        rep.keyframes, rep.delta_m, rep.max_range_m
+    );
+    s += &format!(
+        "{:<20} {:>12} {:>14} {:>14} | {:>10} {:>10}\n",
+        "metric", "accumulated", "+validation", "+compensation", "paper", "paper"
+    );
+    let rows = [
+        (
+            PAPER_TABLE2[0],
+            a.unsupported_ratio,
+            v.unsupported_ratio,
+            c.unsupported_ratio,
+        ),
+        (PAPER_TABLE2[1], a.f_score, v.f_score, c.f_score),
+        (PAPER_TABLE2[2], a.fg_per_box, v.fg_per_box, c.fg_per_box),
+        (PAPER_TABLE2[3], a.fg_ratio, v.fg_ratio, c.fg_ratio),
+    ];
+    for ((name, p0, p1), x, y, z) in rows {
+        s += &format!("{name:<20} {x:>12.4} {y:>14.4} {z:>14.4} | {p0:>10.4} {p1:>10.4}\n");
+    }
+    s += "paper columns: accumulated -> +cross-sensor validation (first two rows); ego-motion aligned -> +Doppler compensation (last two)\n";
+    s
+}
+
+pub fn quality_main(a: &QualityArgs) -> Result<()> {
+    let cfg = RefineJobConfig::load(a.config.as_deref())?;
+    let ds = open(&a.root)?;
+    let keys = keyframes(&ds, a.split.as_deref())?;
+    let rep = quality_report(&ds, &keys, &cfg, !a.json)?;
+    if a.json {
+        let q = serde_json::json!({
+            "report": rep,
+            "accumulated": rep.accumulated.quality(),
+            "validated": rep.validated.quality(),
+            "compensated": rep.compensated.quality(),
+        });
+        println!("{}", serde_json::to_string_pretty(&q)?);
+    } else {
+        print!("{}", render_quality(&rep));
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct BenchRefineArgs {
+    pub root: PathBuf,
+    /// Keyframes timed (the first N).
+    #[arg(long, default_value_t = 20)]
+    pub keyframes: usize,
+    /// Repetitions per keyframe (the median is reported).
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Per-step milliseconds per keyframe on one thread.
+pub fn bench_refine_main(a: &BenchRefineArgs) -> Result<()> {
+    let cfg = RefineJobConfig::load(a.config.as_deref())?;
+    let ds = open(&a.root)?;
+    let keys: Vec<&str> = ds
+        .keyframes()
+        .into_iter()
+        .take(a.keyframes.max(1))
+        .collect();
+    let frames: Vec<Frame> = keys
+        .iter()
+        .map(|t| ds.frame(t, &cfg.frame_options(true)))
+        .collect::<Result<_, _>>()?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let (mut acc, mut val, mut comp, mut tot, mut ground, mut targ) = (
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+    );
+    let (mut sweeps, mut returns, mut lidar) = (0usize, 0usize, 0usize);
+    pool.install(|| -> Result<()> {
+        for f in &frames {
+            sweeps += f.radar.len();
+            returns += f.radar.iter().map(|s| s.cloud.points.len()).sum::<usize>();
+            lidar += f.lidar.iter().map(|s| s.cloud.len()).sum::<usize>();
+            let (mut a1, mut v1, mut c1, mut t1, mut g1, mut x1) = (
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+            );
+            for _ in 0..a.repeat.max(1) {
+                let r = refine(f, &cfg.refine);
+                a1.push(r.times.accumulate_ms);
+                v1.push(r.times.validate_ms);
+                c1.push(r.times.compensate_ms);
+                t1.push(r.times.total_ms());
+                let t = Instant::now();
+                let lk = hyperdet_data::refine::targets::lidar_nonground(f, &cfg.targets)?;
+                let g = t.elapsed().as_secs_f64() * 1e3;
+                let t = Instant::now();
+                let _ = hyperdet_data::refine::targets::targets_from_lidar(
+                    f,
+                    &r.cloud,
+                    &lk,
+                    &cfg.targets,
+                );
+                x1.push(t.elapsed().as_secs_f64() * 1e3);
+                let n = lk.xyz.len().max(1) as f64;
+                g1.push(g * 1e5 / n);
+            }
+            acc.push(median(&mut a1));
+            val.push(median(&mut v1));
+            comp.push(median(&mut c1));
+            tot.push(median(&mut t1));
+            ground.push(median(&mut g1));
+            targ.push(median(&mut x1));
+        }
+        Ok(())
+    })?;
+    let n = frames.len() as f64;
+    println!(
+        "{} keyframes, {:.1} radar sweeps and {:.0} returns per keyframe, {:.0} LiDAR points per keyframe; one thread; medians over keyframes of per-keyframe medians of {} runs",
+        frames.len(),
+        sweeps as f64 / n,
+        returns as f64 / n,
+        lidar as f64 / n,
+        a.repeat
+    );
+    println!("accumulate       {:>8.3} ms/keyframe", median(&mut acc));
+    println!("validate         {:>8.3} ms/keyframe", median(&mut val));
+    println!("compensate       {:>8.3} ms/keyframe", median(&mut comp));
+    println!("refine total     {:>8.3} ms/keyframe", median(&mut tot));
+    println!(
+        "ground removal   {:>8.3} ms/100k LiDAR points",
+        median(&mut ground)
+    );
+    println!(
+        "targets (crop+transfer) {:>8.3} ms/keyframe",
+        median(&mut targ)
+    );
+    Ok(())
+}

@@ -1,0 +1,92 @@
+//! `hyperdet refine`, `quality` and `bench refine` end to end on the closed-form world:
+//! the cache holds one readable file per keyframe, a second run resumes, bad configs are
+//! errors naming the key.
+
+use hyperdet_data::cloud::Origin;
+use hyperdet_data::truckscenes::testkit::{TinySpec, write_tiny};
+use std::process::Command;
+
+fn world() -> tempfile::TempDir {
+    let d = tempfile::tempdir().unwrap();
+    let spec = TinySpec {
+        scenes: 2,
+        keyframes_per_scene: 3,
+        lidar_ground_points: 3000,
+        ..TinySpec::default()
+    };
+    write_tiny(d.path(), &spec).unwrap();
+    d
+}
+
+fn hyperdet(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hyperdet"))
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+#[test]
+fn refine_writes_a_cache_that_resumes() {
+    let w = world();
+    let out = tempfile::tempdir().unwrap();
+    let root = w.path().to_str().unwrap();
+    let dir = out.path().join("cache");
+    let dir_s = dir.to_str().unwrap();
+    let o = hyperdet(&["refine", root, "--out", dir_s]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("6 written"));
+    let ds = hyperdet_data::Dataset::open(w.path()).unwrap();
+    for key in ds.keyframes() {
+        let (cloud, meta) =
+            hyperdet_data::cloud_file::read(&dir.join(format!("{key}.hdcl"))).unwrap();
+        assert_eq!(meta["sample_token"], key);
+        assert!(cloud.points.iter().any(|p| p.origin == Origin::Measured));
+        assert!(
+            cloud
+                .points
+                .iter()
+                .all(|p| p.xyz.iter().all(|v| v.is_finite()))
+        );
+    }
+    assert!(dir.join("manifest.json").exists());
+    // A second run keeps every entry.
+    let o = hyperdet(&["refine", root, "--out", dir_s]);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("0 written, 6 reused"));
+    // A corrupt entry is rewritten, not trusted.
+    let victim = dir.join(format!("{}.hdcl", ds.keyframes()[0]));
+    std::fs::write(&victim, b"garbage").unwrap();
+    let o = hyperdet(&["refine", root, "--out", dir_s]);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 written, 5 reused"));
+    assert!(hyperdet_data::cloud_file::read(&victim).is_ok());
+}
+
+#[test]
+fn quality_and_bench_run_and_bad_configs_fail_clearly() {
+    let w = world();
+    let root = w.path().to_str().unwrap();
+    let o = hyperdet(&["quality", root, "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["report"]["keyframes"], 6);
+    // The closed-form world's radar returns are exactly its landmarks, which LiDAR sees too.
+    assert!(v["accumulated"]["unsupported_ratio"].as_f64().unwrap() < 0.05);
+    let o = hyperdet(&["bench", "refine", root, "--keyframes", "2", "--repeat", "1"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("refine total"));
+
+    let cfg = tempfile::NamedTempFile::new().unwrap();
+    std::fs::write(cfg.path(), "[refine.validate]\ntau_dd = 3.0\n").unwrap();
+    let o = hyperdet(&["quality", root, "--config", cfg.path().to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("tau_dd"), "{err}");
+    std::fs::write(cfg.path(), "[refine.validate]\ntau_d = -3.0\n").unwrap();
+    let o = hyperdet(&["quality", root, "--config", cfg.path().to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("tau_d"));
+    let o = hyperdet(&["refine", "/nonexistent/root", "--out", "/tmp/x"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/root"));
+}
