@@ -20,7 +20,7 @@
 use anyhow::{Context, Result};
 use hyperdet_data::Dataset;
 use hyperdet_det::eval::{
-    DetectionConfig, Submission, Summary, evaluate_omnihd, evaluate_truckscenes,
+    DetectionConfig, Submission, Summary, evaluate_omnihd_owned, evaluate_truckscenes_owned,
     load_gt_truckscenes_ego,
 };
 use std::path::{Path, PathBuf};
@@ -101,15 +101,15 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalOutcome> {
         None => Dataset::open(&args.data),
     }
     .with_context(|| format!("opening dataset {}", args.data.display()))?;
-    let sub = Submission::read(&args.results)
+    let Submission { meta, results } = Submission::read(&args.results)
         .with_context(|| format!("reading results {}", args.results.display()))?;
     let cfg = args.protocol.config();
     let summary = match args.protocol {
         Protocol::TruckScenes | Protocol::TruckScenes50m => {
-            evaluate_truckscenes(&ds, &args.split, &sub, &cfg)
+            evaluate_truckscenes_owned(&ds, &args.split, results, &cfg)
         }
         Protocol::OmniHd => load_gt_truckscenes_ego(&ds, &args.split)
-            .and_then(|gt| evaluate_omnihd(&gt, &sub.results, &cfg)),
+            .and_then(|gt| evaluate_omnihd_owned(gt, results, &cfg)),
     }
     .with_context(|| {
         format!(
@@ -125,7 +125,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalOutcome> {
     if let serde_json::Value::Object(m) = &mut json {
         m.insert(
             "meta".into(),
-            serde_json::to_value(&sub.meta).context("submission meta")?,
+            serde_json::to_value(&meta).context("submission meta")?,
         );
     }
     Ok(EvalOutcome { summary, json })

@@ -8,8 +8,8 @@ scene's samples through the `next` links, and for every sample:
   values are finite and plausible (radar: at most 800 returns, range < 250 m, |v_d| < 100 m/s,
   RCS in [-60, 60] dBsm; LiDAR: range < 300 m, timestamps equal to the sample_data timestamp);
 - checks the boxes: `get_boxes` of the LIDAR_LEFT keyframe returns one box per annotation, every
-  box has a positive size and a unit quaternion, `box_velocity` is finite or NaN only for
-  single-annotation instances, categories are TruckScenes categories, the ego trailer is there;
+  box has a positive size and a unit quaternion, `box_velocity` is finite wherever the devkit's
+  own time-gap rule allows (NaN only without neighbours within 1.5 s, centred 3 s), categories are TruckScenes categories, the ego trailer is there;
 - recounts every annotation's `num_lidar_pts` / `num_radar_pts` with the devkit's
   `points_in_box` on the keyframe clouds taken to the global frame (calibration, then ego pose)
   and compares them with the tables;
@@ -208,10 +208,18 @@ def main():
                 if not (np.all(b.wlh > 0) and abs(np.linalg.norm(ann['rotation']) - 1) < 1e-6):
                     fail(f"annotation {ann_tok}: size {b.wlh} / rotation {ann['rotation']}")
                 v = ts.box_velocity(ann_tok)
-                single = ann['prev'] == '' and ann['next'] == ''
-                if np.any(np.isnan(v)) and not single:
-                    fail(f"annotation {ann_tok}: NaN velocity with neighbours")
-                if not single and np.linalg.norm(v[:2]) > 60:
+                # The devkit gives NaN without neighbours or when they are more than 1.5 s
+                # (centred: 3 s) apart (an object unseen for a while); otherwise finite.
+                near = []
+                for nb in (ann['prev'], ann['next']):
+                    if nb:
+                        t_nb = ts.get('sample', ts.get('sample_annotation', nb)['sample_token'])['timestamp']
+                        near.append(abs(t_nb - s['timestamp']) * 1e-6)
+                limit = 3.0 if len(near) == 2 else 1.5
+                expect_finite = bool(near) and (max(near) if len(near) == 1 else sum(near)) <= limit
+                if expect_finite and np.any(np.isnan(v)):
+                    fail(f"annotation {ann_tok}: NaN velocity with neighbours {near}")
+                if not np.any(np.isnan(v)) and np.linalg.norm(v[:2]) > 60:
                     fail(f"annotation {ann_tok}: velocity {v}")
                 nl = int(points_in_box(b, glob_lidar).sum())
                 nr = int(points_in_box(b, glob_radar).sum())

@@ -30,10 +30,16 @@ pub use accumulate::{MetricData, calc_ap, calc_tp};
 pub use boxes::{EvalBox, EvalBoxes};
 pub use config::{ClassRange, DetectionConfig, TpMetric};
 pub use error::EvalError;
-pub use omnihd::{evaluate_omnihd, load_gt_truckscenes_ego, prepare_omnihd};
+pub use omnihd::{
+    evaluate_omnihd, evaluate_omnihd_owned, load_gt_truckscenes_ego, prepare_omnihd,
+    prepare_omnihd_owned,
+};
 pub use submission::{Meta, Submission, validate_predictions};
 pub use summary::{ClassSummary, Summary};
-pub use truckscenes::{evaluate_truckscenes, load_gt, prepare_truckscenes, split_samples};
+pub use truckscenes::{
+    evaluate_truckscenes, evaluate_truckscenes_owned, load_gt, prepare_truckscenes,
+    prepare_truckscenes_owned, split_samples,
+};
 
 use rayon::prelude::*;
 use std::time::Instant;

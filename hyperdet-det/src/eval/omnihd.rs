@@ -147,9 +147,18 @@ pub fn prepare_omnihd(
 ) -> Result<(EvalBoxes, EvalBoxes), EvalError> {
     cfg.validate()?;
     validate_predictions(pred, cfg)?;
-    check_sample_sets(gt, pred)?;
-    let mut gt = gt.clone();
-    let mut pred = pred.clone();
+    prepare_omnihd_owned(gt.clone(), pred.clone(), cfg)
+}
+
+/// [`prepare_omnihd`] taking the boxes by value (no copy of them is made).
+pub fn prepare_omnihd_owned(
+    mut gt: EvalBoxes,
+    mut pred: EvalBoxes,
+    cfg: &DetectionConfig,
+) -> Result<(EvalBoxes, EvalBoxes), EvalError> {
+    cfg.validate()?;
+    validate_predictions(&pred, cfg)?;
+    check_sample_sets(&gt, &pred)?;
     filter_eval_boxes(&mut gt, cfg);
     filter_eval_boxes(&mut pred, cfg);
     Ok((gt, pred))
@@ -163,6 +172,16 @@ pub fn evaluate_omnihd(
     cfg: &DetectionConfig,
 ) -> Result<Summary, EvalError> {
     let (gt, pred) = prepare_omnihd(gt, pred, cfg)?;
+    Ok(super::evaluate(&gt, &pred, cfg))
+}
+
+/// [`evaluate_omnihd`] taking the boxes by value.
+pub fn evaluate_omnihd_owned(
+    gt: EvalBoxes,
+    pred: EvalBoxes,
+    cfg: &DetectionConfig,
+) -> Result<Summary, EvalError> {
+    let (gt, pred) = prepare_omnihd_owned(gt, pred, cfg)?;
     Ok(super::evaluate(&gt, &pred, cfg))
 }
 

@@ -72,10 +72,10 @@ type Num = Option<f64>;
 #[derive(Deserialize)]
 struct RawBox {
     sample_token: String,
-    translation: Vec<Num>,
-    size: Vec<Num>,
-    rotation: Vec<Num>,
-    velocity: Vec<Num>,
+    translation: NumArray<3>,
+    size: NumArray<3>,
+    rotation: NumArray<4>,
+    velocity: NumArray<2>,
     detection_name: String,
     #[serde(default, deserialize_with = "present")]
     detection_score: Option<Num>,
@@ -98,6 +98,42 @@ fn visibility_flag<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<i64>
         _ => false,
     };
     Ok(Some(if one { 1 } else { 0 }))
+}
+
+/// A JSON array of numbers or `null`s (NaN) read without allocating: the first `N` values and
+/// the array's length, so that a wrong length is reported with the box it belongs to.
+struct NumArray<const N: usize> {
+    values: [f64; N],
+    len: usize,
+}
+
+impl<'de, const N: usize> Deserialize<'de> for NumArray<N> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V<const N: usize>;
+        impl<'de, const N: usize> serde::de::Visitor<'de> for V<N> {
+            type Value = NumArray<N>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "an array of {N} numbers")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Self::Value, A::Error> {
+                let mut out = NumArray {
+                    values: [f64::NAN; N],
+                    len: 0,
+                };
+                while let Some(v) = a.next_element::<Num>()? {
+                    if out.len < N {
+                        out.values[out.len] = v.unwrap_or(f64::NAN);
+                    }
+                    out.len += 1;
+                }
+                Ok(out)
+            }
+        }
+        d.deserialize_seq(V::<N>)
+    }
 }
 
 /// A field that is present, possibly `null` (plain `Option` would read `null` as absent).
@@ -155,21 +191,21 @@ fn python_literals_to_json(text: &str) -> Cow<'_, str> {
 }
 
 fn array<const N: usize>(
-    v: &[Num],
+    v: &NumArray<N>,
     sample_token: &str,
     index: usize,
     field: &'static str,
 ) -> Result<[f64; N], EvalError> {
-    if v.len() != N {
+    if v.len != N {
         return Err(EvalError::BadLength {
             sample_token: sample_token.into(),
             index,
             field,
             expected: N,
-            found: v.len(),
+            found: v.len,
         });
     }
-    Ok(std::array::from_fn(|k| v[k].unwrap_or(f64::NAN)))
+    Ok(v.values)
 }
 
 impl Submission {

@@ -18,7 +18,7 @@ use super::boxes::{EvalBox, EvalBoxes};
 use super::config::DetectionConfig;
 use super::error::EvalError;
 use super::measures::devkit_point_in_box;
-use super::submission::Submission;
+use super::submission::{Submission, validate_predictions};
 use super::summary::Summary;
 use hyperdet_data::Dataset;
 use hyperdet_data::truckscenes::categories::category_to_detection_name;
@@ -263,10 +263,30 @@ pub fn prepare_truckscenes(
 ) -> Result<(EvalBoxes, EvalBoxes), EvalError> {
     cfg.validate()?;
     predictions.validate(cfg)?;
+    prepare_validated(dataset, split, predictions.results.clone(), cfg)
+}
+
+/// [`prepare_truckscenes`] taking the predicted boxes by value (no copy of them is made).
+pub fn prepare_truckscenes_owned(
+    dataset: &Dataset,
+    split: &str,
+    predictions: EvalBoxes,
+    cfg: &DetectionConfig,
+) -> Result<(EvalBoxes, EvalBoxes), EvalError> {
+    cfg.validate()?;
+    validate_predictions(&predictions, cfg)?;
+    prepare_validated(dataset, split, predictions, cfg)
+}
+
+fn prepare_validated(
+    dataset: &Dataset,
+    split: &str,
+    mut pred: EvalBoxes,
+    cfg: &DetectionConfig,
+) -> Result<(EvalBoxes, EvalBoxes), EvalError> {
     let index = SampleIndex::new(dataset);
     let mut gt = load_gt_with(dataset, split, &index)?;
-    check_sample_sets(&gt, &predictions.results)?;
-    let mut pred = predictions.results.clone();
+    check_sample_sets(&gt, &pred)?;
     add_center_dist(&mut pred, &index)?;
     add_center_dist(&mut gt, &index)?;
     filter_eval_boxes(&mut pred, cfg, dataset, &index);
@@ -282,5 +302,16 @@ pub fn evaluate_truckscenes(
     cfg: &DetectionConfig,
 ) -> Result<Summary, EvalError> {
     let (gt, pred) = prepare_truckscenes(dataset, split, predictions, cfg)?;
+    Ok(super::evaluate(&gt, &pred, cfg))
+}
+
+/// [`evaluate_truckscenes`] taking the predicted boxes by value.
+pub fn evaluate_truckscenes_owned(
+    dataset: &Dataset,
+    split: &str,
+    predictions: EvalBoxes,
+    cfg: &DetectionConfig,
+) -> Result<Summary, EvalError> {
+    let (gt, pred) = prepare_truckscenes_owned(dataset, split, predictions, cfg)?;
     Ok(super::evaluate(&gt, &pred, cfg))
 }
