@@ -173,6 +173,16 @@ fn bench_convs(c: &mut Criterion) {
         let xa = SparseTensor::new(leaf.clone(), Arc::clone(&layer.sites)).expect("input");
         let conv = config.init::<3>(&plain).expect("layer");
         let conv_ad = config.init::<3>(&autodiff).expect("layer");
+        // The floor: one matmul over all (input, output) pairs, what any rule-book scheme
+        // must multiply.
+        let pairs = RuleBook::build(&layer.sites, conv.geometry::<3>().expect("geometry"))
+            .expect("rules")
+            .num_pairs();
+        let a = features(pairs, cin, &plain);
+        let w = features(cin, layer.config.out_channels, &plain);
+        c.bench_function(&format!("{}/floor_matmul/forward", layer.name), |b| {
+            b.iter(|| black_box(a.clone().matmul(w.clone()).into_data()))
+        });
         for (f, fname) in FORMULATIONS {
             c.bench_function(&format!("{}/{fname}/forward", layer.name), |b| {
                 b.iter(|| {

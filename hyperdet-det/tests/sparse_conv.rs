@@ -6,11 +6,6 @@
 //! are exactly the support of the dense convolution of the input's indicator. Every
 //! formulation is checked. Then the per-site layers (batch norm), the BEV conversions, the
 //! rule-book cache and the errors.
-#![allow(
-    clippy::needless_range_loop,
-    clippy::type_complexity,
-    clippy::too_many_arguments
-)] // dense reference loops
 
 use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
@@ -173,11 +168,7 @@ impl<const S: usize> Case<S> {
     fn dense_padding(&self) -> [usize; S] {
         match self.kind {
             ConvKind::Submanifold => {
-                let mut p = [0; S];
-                for a in 0..S {
-                    p[a] = (self.kernel[a] - 1) / 2 * self.dilation[a];
-                }
-                p
+                std::array::from_fn(|a| (self.kernel[a] - 1) / 2 * self.dilation[a])
             }
             ConvKind::Regular => self.padding,
         }
@@ -380,6 +371,13 @@ fn densify<const S: usize>(
 }
 
 /// Checks one case against the dense reference for every formulation.
+/// R scattered to a dense output grid of the given dims.
+type MaskFn<'a> = &'a dyn Fn(&[usize]) -> Vec<f32>;
+
+/// A dense reference: (input, weight, bias, mask, indicator) -> outputs and gradients.
+type DenseEngine<'a> = dyn Fn(&[f32], &[f32], &[f32], MaskFn<'_>, &[f32]) -> DenseRef + 'a;
+
+#[allow(clippy::too_many_arguments)]
 fn check_case<const S: usize>(
     case: &Case<S>,
     shape: [usize; S],
@@ -388,7 +386,7 @@ fn check_case<const S: usize>(
     cin: usize,
     cout: usize,
     seed: u64,
-    dense: &dyn Fn(&[f32], &[f32], &[f32], &dyn Fn(&[usize]) -> Vec<f32>, &[f32]) -> DenseRef,
+    dense: &DenseEngine<'_>,
 ) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (batch, coords) = random_sites(shape, batch_size, density, &mut rng);
@@ -716,7 +714,7 @@ fn bad_inputs_are_errors_not_panics() {
     )
     .unwrap();
     assert!(matches!(
-        x.clone().add(&other),
+        x.clone().add_residual(&other),
         Err(SparseError::SiteMismatch { .. })
     ));
     assert!(SparseBatchNormConfig::new(0).init(&dev).is_err());

@@ -37,10 +37,11 @@ pub enum Formulation {
 }
 
 impl Default for Formulation {
-    /// The fastest formulation measured on this CPU at radar layer sizes
-    /// (`notes/issue6_sparse.md`).
+    /// (a) per offset: the fastest forward at every radar layer size measured, and the fastest
+    /// forward + backward but at the sparsest (stride-1, 16-channel) layer, where
+    /// [`Formulation::RuleBookBatched`] wins (`notes/issue6_sparse.md`).
     fn default() -> Self {
-        Formulation::RuleBookBatched
+        Formulation::RuleBook
     }
 }
 

@@ -35,7 +35,8 @@ pub enum SparseError {
     },
     /// A grid whose packed site keys need more than 64 bits.
     #[error(
-        "sparse tensor: batch size {batch_size} x spatial shape {spatial_shape:?} does not fit 64-bit site keys"
+        "sparse tensor: batch size {batch_size} x spatial shape {spatial_shape:?} does not fit \
+         64-bit site keys"
     )]
     ShapeTooLarge {
         spatial_shape: Vec<usize>,
@@ -67,7 +68,8 @@ pub enum SparseError {
     BadParameter { what: &'static str, value: String },
     /// A submanifold layer must keep the sites, so it needs odd kernels and stride 1.
     #[error(
-        "submanifold conv needs odd kernel sizes and stride 1, got kernel {kernel:?}, stride {stride:?}"
+        "submanifold conv needs odd kernel sizes and stride 1, got kernel {kernel:?}, \
+         stride {stride:?}"
     )]
     SubmanifoldGeometry {
         kernel: Vec<usize>,
@@ -75,8 +77,8 @@ pub enum SparseError {
     },
     /// The layer leaves no output cell along an axis.
     #[error(
-        "sparse conv: no output along axis {axis} (input {input}, kernel {kernel}, stride {stride}, \
-         padding {padding}, dilation {dilation})"
+        "sparse conv: no output along axis {axis} (input {input}, kernel {kernel}, \
+         stride {stride}, padding {padding}, dilation {dilation})"
     )]
     EmptyOutput {
         axis: usize,

@@ -97,15 +97,14 @@ impl<const S: usize> Packing<S> {
     pub fn unpack(&self, key: u64) -> (u32, [i32; S]) {
         let batch = (key >> self.batch_shift) as u32;
         let mut coords = [0i32; S];
-        #[allow(clippy::needless_range_loop)] // axis also picks the neighbouring shift
-        for axis in 0..S {
+        for (axis, c) in coords.iter_mut().enumerate() {
             let width = if axis == 0 {
                 self.batch_shift - self.shift[0]
             } else {
                 self.shift[axis - 1] - self.shift[axis]
             };
             let mask = (1u64 << width) - 1;
-            coords[axis] = ((key >> self.shift[axis]) & mask) as i32;
+            *c = ((key >> self.shift[axis]) & mask) as i32;
         }
         (batch, coords)
     }

@@ -5,9 +5,9 @@
 //! over [`Sites`]: `N` active cells `(batch, [z,] y, x)` of a grid. Layers:
 //! - [`SparseConv`] (built by [`SparseConvConfig`]): submanifold or regular (strided), 2D or
 //!   3D, any kernel / stride / padding / dilation; rules built once per indice key
-//!   ([`rules`]), three interchangeable [`Formulation`]s;
-//! - [`SparseBatchNorm`] over active sites, [`SparseTensor::relu`], [`SparseTensor::add`]
-//!   (residual);
+//!   ([`rules`]), three interchangeable [`Formulation`]s (default: (a) per offset);
+//! - [`SparseBatchNorm`] over active sites, [`SparseTensor::relu`],
+//!   [`SparseTensor::add_residual`];
 //! - BEV: [`SparseTensor::to_dense`], [`SparseTensor::height_compression`] (CenterPoint),
 //!   [`SparseTensor::collapse_z`] and [`merge_to_bev`] (VoxelNeXt's sparse BEV).
 //!

@@ -39,9 +39,9 @@ impl SparseBatchNormConfig {
                 values: vec![0],
             });
         }
-        let eps_ok = self.epsilon.is_finite() && self.epsilon > 0.0;
+        let epsilon_ok = self.epsilon.is_finite() && self.epsilon > 0.0;
         let momentum_ok = self.momentum.is_finite() && (0.0..=1.0).contains(&self.momentum);
-        if !(eps_ok && momentum_ok) {
+        if !epsilon_ok || !momentum_ok {
             return Err(SparseError::BadParameter {
                 what: "batch norm epsilon / momentum",
                 value: format!("{} / {}", self.epsilon, self.momentum),

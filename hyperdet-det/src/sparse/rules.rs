@@ -67,49 +67,16 @@ impl<const S: usize> RuleBook<S> {
     /// Builds the rules of `geometry` over `input`.
     pub fn build(input: &Arc<Sites<S>>, geometry: ConvGeometry<S>) -> Result<Self, SparseError> {
         let out_shape = geometry.output_shape(input.spatial_shape())?;
-        let k = geometry.kernel_volume();
         let disp = geometry.displacements();
-        let in_len = input.len();
-        let sentinel = in_len as u32;
-        let out_sites = match geometry.kind {
-            ConvKind::Submanifold => None,
-            ConvKind::Regular => Some(Arc::new(regular_output_sites(
-                input, &geometry, &disp, out_shape,
-            )?)),
-        };
-        let (out_coords, out_batch) = match &out_sites {
-            Some(o) => (o.coords(), o.batch()),
-            None => (input.coords(), input.batch()),
-        };
-        let stride = geometry.stride;
-        let mut neighbours = vec![sentinel; out_coords.len() * k];
-        let fill = |(o, row): (usize, &mut [u32])| {
-            let c = out_coords[o];
-            let b = out_batch[o];
-            for (slot, d) in row.iter_mut().zip(&disp) {
-                let mut at = [0i64; S];
-                for axis in 0..S {
-                    let base = match geometry.kind {
-                        ConvKind::Submanifold => i64::from(c[axis]),
-                        ConvKind::Regular => i64::from(c[axis]) * stride[axis] as i64,
-                    };
-                    at[axis] = base + d[axis];
-                }
-                if let Some(r) = input.find(b, at) {
-                    *slot = r as u32;
-                }
+        let (out_sites, neighbours) = match geometry.kind {
+            // A submanifold layer's output shares the input's sites (and so its cache entries).
+            ConvKind::Submanifold => (Arc::clone(input), submanifold_table(input, &disp)),
+            ConvKind::Regular => {
+                let (sites, table) = regular_rules(input, &geometry, &disp, out_shape)?;
+                (Arc::new(sites), table)
             }
         };
-        if neighbours.len() >= 1 << 14 {
-            neighbours
-                .par_chunks_mut(k.max(1))
-                .enumerate()
-                .for_each(fill);
-        } else {
-            neighbours.chunks_mut(k.max(1)).enumerate().for_each(fill);
-        }
-        // A submanifold layer's output shares the input's sites (and so its cache entries).
-        let out_sites = out_sites.unwrap_or_else(|| Arc::clone(input));
+        let in_len = input.len();
         Ok(Self {
             geometry,
             in_len,
@@ -234,21 +201,51 @@ impl<const S: usize> RuleBook<S> {
     }
 }
 
-/// The output sites of a regular layer: every output cell some active input reaches, sorted
-/// by `(batch, axis 0, axis 1, ...)`.
-fn regular_output_sites<const S: usize>(
+/// The neighbour table of a submanifold layer: for each site and offset, the site at
+/// `site + displacement` (one hash lookup each; a row index that needs a third of the lookups
+/// measured slower at radar sparsity, where almost every lookup misses).
+fn submanifold_table<const S: usize>(input: &Sites<S>, disp: &[[i64; S]]) -> Vec<u32> {
+    let k = disp.len();
+    let mut table = vec![input.len() as u32; input.len() * k];
+    let fill = |(i, slots): (usize, &mut [u32])| {
+        let c = input.coords()[i];
+        let b = input.batch()[i];
+        for (slot, d) in slots.iter_mut().zip(disp) {
+            let mut at = [0i64; S];
+            for axis in 0..S {
+                at[axis] = i64::from(c[axis]) + d[axis];
+            }
+            if let Some(r) = input.find(b, at) {
+                *slot = r as u32;
+            }
+        }
+    };
+    if table.len() >= 1 << 14 {
+        table.par_chunks_mut(k).enumerate().for_each(fill);
+    } else {
+        table.chunks_mut(k).enumerate().for_each(fill);
+    }
+    table
+}
+
+/// The output sites of a regular layer (every output cell some active input reaches, sorted
+/// by `(batch, axis 0, axis 1, ...)`) and its neighbour table, filled from the input side:
+/// each `(input, offset)` that lands on an output cell is that cell's only reader for the
+/// offset, so no lookup into the input is needed.
+fn regular_rules<const S: usize>(
     input: &Sites<S>,
     geometry: &ConvGeometry<S>,
     disp: &[[i64; S]],
     out_shape: [usize; S],
-) -> Result<Sites<S>, SparseError> {
+) -> Result<(Sites<S>, Vec<u32>), SparseError> {
     let packing = Packing::new(out_shape, input.batch_size())?;
-    let candidates = |(b, c): (&u32, &[i32; S])| {
-        let mut keys = Vec::with_capacity(disp.len());
-        'offsets: for d in disp {
+    let k = geometry.kernel_volume();
+    let candidates = |(i, (b, c)): (usize, (&u32, &[i32; S]))| {
+        let mut found = Vec::new();
+        'offsets: for (off, d) in disp.iter().enumerate() {
             let mut o = [0i32; S];
             for axis in 0..S {
-                // o * stride + d = c  =>  o = (c - d) / stride when it divides.
+                // o * stride + d = c  =>  o = (c - d) / stride where that divides.
                 let t = i64::from(c[axis]) - d[axis];
                 let s = geometry.stride[axis] as i64;
                 if t < 0 || t % s != 0 || t / s >= out_shape[axis] as i64 {
@@ -256,15 +253,16 @@ fn regular_output_sites<const S: usize>(
                 }
                 o[axis] = (t / s) as i32;
             }
-            keys.push(packing.pack(*b, o));
+            found.push((packing.pack(*b, o), i as u32, off as u32));
         }
-        keys
+        found
     };
-    let mut keys: Vec<u64> = if input.len() >= 1 << 10 {
+    let mut hits: Vec<(u64, u32, u32)> = if input.len() >= 1 << 10 {
         input
             .batch()
             .par_iter()
             .zip(input.coords().par_iter())
+            .enumerate()
             .flat_map_iter(candidates)
             .collect()
     } else {
@@ -272,17 +270,24 @@ fn regular_output_sites<const S: usize>(
             .batch()
             .iter()
             .zip(input.coords())
+            .enumerate()
             .flat_map(candidates)
             .collect()
     };
-    keys.par_sort_unstable();
-    keys.dedup();
-    Ok(Sites::from_keys(
-        &keys,
-        packing,
-        out_shape,
-        input.batch_size(),
-    ))
+    hits.par_sort_unstable_by_key(|h| h.0);
+    let mut keys: Vec<u64> = Vec::new();
+    let mut table: Vec<u32> = Vec::new();
+    let sentinel = input.len() as u32;
+    for &(key, i, off) in &hits {
+        if keys.last() != Some(&key) {
+            keys.push(key);
+            table.resize(table.len() + k, sentinel);
+        }
+        let o = keys.len() - 1;
+        table[o * k + off as usize] = i;
+    }
+    let sites = Sites::from_keys(&keys, packing, out_shape, input.batch_size());
+    Ok((sites, table))
 }
 
 /// The rule books of one forward pass, keyed by `(indice key, input sites)`; shared by every

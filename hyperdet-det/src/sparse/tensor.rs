@@ -131,8 +131,7 @@ impl<const S: usize> SparseTensor<S> {
     }
 
     /// The residual sum `self + other`; both must have the same sites in the same order.
-    #[allow(clippy::should_implement_trait)] // fallible: the sites must match
-    pub fn add(self, other: &Self) -> Result<Self, SparseError> {
+    pub fn add_residual(self, other: &Self) -> Result<Self, SparseError> {
         if !self.sites.same_as(&other.sites) {
             return Err(SparseError::SiteMismatch {
                 what: "sparse add",
