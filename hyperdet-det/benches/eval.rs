@@ -21,6 +21,7 @@ mod eval_data;
 use criterion::{Criterion, criterion_group, criterion_main};
 use eval_data::{WorldSpec, write_world_and_predictions};
 use hyperdet_data::Dataset;
+use hyperdet_data::truckscenes::OpenOptions;
 use hyperdet_det::eval::{
     DetectionConfig, Submission, evaluate, evaluate_truckscenes_owned, prepare_truckscenes,
     prepare_truckscenes_owned,
@@ -53,6 +54,11 @@ fn bench_dir() -> PathBuf {
         .unwrap_or_else(|| std::env::temp_dir().join("hyperdet-eval-bench-v1"))
 }
 
+/// The dataset as `hyperdet eval` opens it (no ego-motion tables).
+fn open(dir: &Path) -> Dataset {
+    Dataset::open_with(dir, None, OpenOptions::annotations_only()).unwrap()
+}
+
 fn bench(c: &mut Criterion) {
     let dir = bench_dir();
     let pred_path = write_bench_files(&dir);
@@ -60,7 +66,7 @@ fn bench(c: &mut Criterion) {
         eprintln!("wrote {}", dir.display());
         return;
     }
-    let ds = Dataset::open(&dir).unwrap();
+    let ds = open(&dir);
     let sub = Submission::read(&pred_path).unwrap();
     let cfg = DetectionConfig::truckscenes_cvpr_2024();
     let (gt, pred) = prepare_truckscenes(&ds, SPLIT, &sub, &cfg).unwrap();
@@ -81,7 +87,7 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("eval_mini_500");
     g.sample_size(10);
     g.bench_function("open", |b| {
-        b.iter(|| black_box(Dataset::open(black_box(&dir)).unwrap()))
+        b.iter(|| black_box(open(black_box(&dir))))
     });
     g.bench_function("load_and_filter", |b| {
         b.iter(|| {
@@ -94,7 +100,7 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("end_to_end", |b| {
         b.iter(|| {
-            let ds = Dataset::open(black_box(&dir)).unwrap();
+            let ds = open(black_box(&dir));
             let sub = Submission::read(&pred_path).unwrap();
             black_box(evaluate_truckscenes_owned(&ds, SPLIT, sub.results, &cfg).unwrap())
         })

@@ -19,6 +19,7 @@
 
 use anyhow::{Context, Result};
 use hyperdet_data::Dataset;
+use hyperdet_data::truckscenes::OpenOptions;
 use hyperdet_det::eval::{
     DetectionConfig, EvalBoxes, Submission, Summary, load_gt_truckscenes_ego, prepare_omnihd_owned,
     prepare_truckscenes_owned,
@@ -84,6 +85,10 @@ pub struct EvalArgs {
     /// Also write the summary JSON to this file.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Print the wall-clock time of each phase (tables, submission, filters, evaluation) to
+    /// stderr.
+    #[arg(long)]
+    pub timings: bool,
 }
 
 /// What an evaluation produced.
@@ -108,14 +113,41 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalOutcome> {
 
 /// [`evaluate`], also handing back what it loaded (for [`main`] to leave to the OS at exit).
 fn evaluate_keeping(args: &EvalArgs) -> Result<(EvalOutcome, Loaded)> {
-    let ds = match &args.version {
-        Some(v) => Dataset::open_version(&args.data, v),
-        None => Dataset::open(&args.data),
-    }
-    .with_context(|| format!("opening dataset {}", args.data.display()))?;
-    let Submission { meta, results } = Submission::read(&args.results)
-        .with_context(|| format!("reading results {}", args.results.display()))?;
+    // The tables and the submission are read at the same time (neither needs the other). The
+    // evaluation reads annotations, samples and poses; not the ego-motion tables.
+    let t0 = std::time::Instant::now();
+    let timed = |what: &str, t: std::time::Instant| {
+        if args.timings {
+            eprintln!(
+                "{what}: {:.1} ms (at {:.1} ms)",
+                t.elapsed().as_secs_f64() * 1e3,
+                t0.elapsed().as_secs_f64() * 1e3
+            );
+        }
+    };
+    let (ds, sub) = rayon::join(
+        || {
+            let t = std::time::Instant::now();
+            let ds = Dataset::open_with(
+                &args.data,
+                args.version.as_deref(),
+                OpenOptions::annotations_only(),
+            );
+            timed("tables", t);
+            ds
+        },
+        || {
+            let t = std::time::Instant::now();
+            let sub = Submission::read(&args.results);
+            timed("submission", t);
+            sub
+        },
+    );
+    let ds = ds.with_context(|| format!("opening dataset {}", args.data.display()))?;
+    let Submission { meta, results } =
+        sub.with_context(|| format!("reading results {}", args.results.display()))?;
     let cfg = args.protocol.config();
+    let t = std::time::Instant::now();
     let (gt, pred) = match args.protocol {
         Protocol::TruckScenes | Protocol::TruckScenes50m => {
             prepare_truckscenes_owned(&ds, &args.split, results, &cfg)
@@ -132,7 +164,10 @@ fn evaluate_keeping(args: &EvalArgs) -> Result<(EvalOutcome, Loaded)> {
             args.protocol.name()
         )
     })?;
+    timed("ground truth and filters", t);
+    let t = std::time::Instant::now();
     let summary = hyperdet_det::eval::evaluate(&gt, &pred, &cfg);
+    timed("evaluation", t);
     let mut json: serde_json::Value =
         serde_json::from_str(&summary.to_json_pretty()).context("re-reading the summary JSON")?;
     if let serde_json::Value::Object(m) = &mut json {

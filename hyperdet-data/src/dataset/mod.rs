@@ -14,7 +14,7 @@ pub use frame::{Annotation, Frame, FrameOptions, LidarSweep, RadarSweep, SweepMe
 pub use splits::{Splits, official_splits, read_splits, write_splits};
 
 use crate::error::DatasetError;
-use crate::truckscenes::{SampleAnnotation, TruckScenesDb};
+use crate::truckscenes::{OpenOptions, SampleAnnotation, TruckScenesDb};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -43,6 +43,20 @@ impl Dataset {
     /// Opens `root/version`.
     pub fn open_version(root: &Path, version: &str) -> Result<Self, DatasetError> {
         Self::from_db(TruckScenesDb::open_version(root, version)?)
+    }
+
+    /// Opens `root` (`version`, or the auto-detected one when `None`), reading only the tables
+    /// `opts` selects (see [`OpenOptions`]).
+    pub fn open_with(
+        root: &Path,
+        version: Option<&str>,
+        opts: OpenOptions,
+    ) -> Result<Self, DatasetError> {
+        let version = match version {
+            Some(v) => v.to_string(),
+            None => crate::truckscenes::detect_version(root)?,
+        };
+        Self::from_db(TruckScenesDb::open_version_with(root, &version, opts)?)
     }
 
     /// Derives the indices of an already loaded database.

@@ -123,6 +123,28 @@ fn index_of<T>(
     Ok(m)
 }
 
+/// Which tables an open reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OpenOptions {
+    /// Read `ego_motion_chassis` / `ego_motion_cabin` (~30 % of the table bytes; frames need
+    /// them, the evaluation does not). When false both tables are left empty, so frames built
+    /// from the dataset carry no ego motion.
+    pub ego_motion: bool,
+}
+
+impl Default for OpenOptions {
+    fn default() -> Self {
+        Self { ego_motion: true }
+    }
+}
+
+impl OpenOptions {
+    /// Only what the detection evaluation reads (no ego-motion tables).
+    pub fn annotations_only() -> Self {
+        Self { ego_motion: false }
+    }
+}
+
 impl TruckScenesDb {
     /// Opens `root`, auto-detecting the version directory.
     pub fn open(root: &Path) -> Result<Self, DatasetError> {
@@ -132,11 +154,20 @@ impl TruckScenesDb {
 
     /// Opens `root/version`.
     pub fn open_version(root: &Path, version: &str) -> Result<Self, DatasetError> {
+        Self::open_version_with(root, version, OpenOptions::default())
+    }
+
+    /// Opens `root/version`, reading the tables `opts` selects.
+    pub fn open_version_with(
+        root: &Path,
+        version: &str,
+        opts: OpenOptions,
+    ) -> Result<Self, DatasetError> {
         let dir = root.join(version);
         if !dir.is_dir() {
             return Err(DatasetError::VersionNotFound { path: dir });
         }
-        let tables = load_tables(&dir)?;
+        let tables = load_tables(&dir, opts)?;
         let index = build_index(&tables)?;
         let db = Self {
             root: root.to_path_buf(),
@@ -535,7 +566,7 @@ impl TruckScenesDb {
     }
 }
 
-fn load_tables(dir: &Path) -> Result<Tables, DatasetError> {
+fn load_tables(dir: &Path, opts: OpenOptions) -> Result<Tables, DatasetError> {
     // The large tables (sample_data, ego_pose, ego motion, annotations) parse in parallel.
     let ((a, b), (c, d)) = rayon::join(
         || {
@@ -559,6 +590,9 @@ fn load_tables(dir: &Path) -> Result<Tables, DatasetError> {
         || {
             rayon::join(
                 || -> Result<_, DatasetError> {
+                    if !opts.ego_motion {
+                        return Ok((Vec::new(), Vec::new()));
+                    }
                     Ok((
                         load_table(dir, "ego_motion_chassis", false)?,
                         load_table(dir, "ego_motion_cabin", false)?,

@@ -7,7 +7,7 @@ pub mod tables;
 pub mod testkit;
 pub mod writer;
 
-pub use db::{TruckScenesDb, detect_version};
+pub use db::{OpenOptions, TruckScenesDb, detect_version};
 pub use tables::*;
 pub use writer::{make_token, write_tables};
 

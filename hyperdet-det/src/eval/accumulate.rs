@@ -7,6 +7,7 @@
 //! the class in its sample (strictly closer wins, so the first of equally close boxes in
 //! ground-truth order is taken) when that distance is below the threshold.
 
+use rayon::prelude::*;
 use super::boxes::{EvalBox, EvalBoxes};
 use super::config::{DetectionConfig, TpMetric};
 use super::measures::{attr_acc, center_distance, scale_iou, velocity_l2, yaw_diff};
@@ -103,7 +104,7 @@ impl<'a> Prepared<'a> {
         // Sorting (score, position) pairs held contiguously: descending score, equal scores by
         // descending position.
         let order = preds
-            .iter()
+            .par_iter()
             .map(|p| {
                 let mut keys: Vec<(f64, usize)> = p
                     .iter()

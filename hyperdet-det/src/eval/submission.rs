@@ -454,6 +454,36 @@ pub(crate) fn parse_in_parallel(text: &str) -> Option<ParsedSubmission> {
     })
 }
 
+/// `std::str::from_utf8` (`None` where it fails), validating large texts in pieces in
+/// parallel: each piece starts at an ASCII byte, which is always a character boundary, so the
+/// text is valid exactly when every piece is.
+fn utf8_in_parallel(bytes: &[u8]) -> Option<&str> {
+    utf8_in_pieces(bytes, 4 << 20)
+}
+
+fn utf8_in_pieces(bytes: &[u8], piece: usize) -> Option<&str> {
+    if bytes.len() < 2 * piece {
+        return std::str::from_utf8(bytes).ok();
+    }
+    let mut cuts = vec![0];
+    let mut at = piece;
+    while at < bytes.len() {
+        // The next ASCII byte at or after `at` (UTF-8 text has one within 4 bytes).
+        match bytes[at..].iter().position(|&b| b < 0x80) {
+            Some(k) => cuts.push(at + k),
+            None => break,
+        }
+        at = cuts[cuts.len() - 1] + piece;
+    }
+    cuts.push(bytes.len());
+    let valid = cuts
+        .par_windows(2)
+        .all(|w| std::str::from_utf8(&bytes[w[0]..w[1]]).is_ok());
+    // SAFETY: every piece is valid UTF-8 and every cut is at an ASCII byte (a character
+    // boundary), so the concatenation, `bytes`, is valid UTF-8.
+    valid.then(|| unsafe { std::str::from_utf8_unchecked(bytes) })
+}
+
 impl Submission {
     /// A submission with the given meta and no samples.
     pub fn new(meta: Meta) -> Self {
@@ -500,7 +530,7 @@ impl Submission {
             source,
         };
         let file = MappedFile::open(path).map_err(io_err)?;
-        let text = std::str::from_utf8(file.bytes()).map_err(|_| {
+        let text = utf8_in_parallel(file.bytes()).ok_or_else(|| {
             io_err(std::io::Error::new(
                 std::io::ErrorKind::InvalidData,
                 "stream did not contain valid UTF-8",
@@ -684,6 +714,38 @@ mod tests {
         "size": [2, 4, 1.5], "rotation": [1, 0, 0, 0], "velocity": [NaN, 0.5],
         "detection_name": "car", "detection_score": 0.5, "attribute_name": "vehicle.moving",
         "ego_translation": [0, 0, 0], "extra": "ignored"}]}}"#;
+
+    /// Validation in pieces agrees with `std::str::from_utf8` on valid text of mixed widths
+    /// (cuts fall inside characters), on every kind of damage at every offset near a cut, and
+    /// on text without ASCII bytes.
+    #[test]
+    fn utf8_in_pieces_agrees_with_from_utf8() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let chars = ['a', '"', 'é', 'ß', '€', '中', '😀', '\n'];
+        for round in 0..300 {
+            let n = rng.random_range(0..200);
+            let text: String = (0..n)
+                .map(|_| chars[rng.random_range(0..chars.len())])
+                .collect();
+            let mut bytes = text.clone().into_bytes();
+            if round % 3 != 0 && !bytes.is_empty() {
+                let k = rng.random_range(0..bytes.len());
+                bytes[k] = [0x80, 0xC0, 0xE2, 0xF0, 0xFF, b'x'][rng.random_range(0..6)];
+            }
+            if round % 7 == 0 {
+                bytes.truncate(rng.random_range(0..=bytes.len()));
+            }
+            let piece = rng.random_range(1..9);
+            assert_eq!(
+                utf8_in_pieces(&bytes, piece),
+                std::str::from_utf8(&bytes).ok(),
+                "round {round}, piece {piece}"
+            );
+        }
+        let no_ascii = "中".repeat(100);
+        assert_eq!(utf8_in_pieces(no_ascii.as_bytes(), 4), Some(no_ascii.as_str()));
+    }
 
     #[test]
     fn reads_python_json_in_order_with_nan() {
