@@ -86,9 +86,7 @@ fn bench(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("eval_mini_500");
     g.sample_size(10);
-    g.bench_function("open", |b| {
-        b.iter(|| black_box(open(black_box(&dir))))
-    });
+    g.bench_function("open", |b| b.iter(|| black_box(open(black_box(&dir)))));
     g.bench_function("load_and_filter", |b| {
         b.iter(|| {
             let sub = Submission::read(black_box(&pred_path)).unwrap();

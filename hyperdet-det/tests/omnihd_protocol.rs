@@ -395,11 +395,14 @@ fn ego_frame_ground_truth_from_truckscenes_tables() {
         yaws.insert((yaw * 1e6).round() as i64);
         let (c, s) = (yaw.cos(), yaw.sin());
         // Cars map one to one; TruckScenes' loader keeps the same annotation order.
-        let cars_ego: Vec<&EvalBox> = boxes.iter().filter(|b| b.detection_name == "car").collect();
+        let cars_ego: Vec<&EvalBox> = boxes
+            .iter()
+            .filter(|b| *b.detection_name == *"car")
+            .collect();
         let cars_global: Vec<&EvalBox> = global
             .get(token)
             .iter()
-            .filter(|b| b.detection_name == "car")
+            .filter(|b| *b.detection_name == *"car")
             .collect();
         assert_eq!(cars_ego.len(), cars_global.len());
         for (e, g) in cars_ego.iter().zip(&cars_global) {
@@ -434,7 +437,7 @@ fn ego_frame_ground_truth_from_truckscenes_tables() {
         }
         // TruckScenes classes without an OmniHD counterpart are not loaded.
         assert!(boxes.iter().all(|b| {
-            ["car", "pedestrian", "rider", "large_vehicle"].contains(&b.detection_name.as_str())
+            ["car", "pedestrian", "rider", "large_vehicle"].contains(&&*b.detection_name)
         }));
     }
     assert!(checked > 20, "{checked}");

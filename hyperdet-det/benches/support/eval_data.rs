@@ -125,7 +125,7 @@ pub fn write_world_and_predictions(
             b.detection_score = score(&mut rng, 0.3, 1.0);
             b.num_pts = -1;
             if rng.random_bool(0.2) {
-                b.attribute_name = random_attr(&mut rng, &g.detection_name);
+                b.attribute_name = random_attr(&mut rng, &g.detection_name).into();
             }
             out.push(b);
         }
@@ -148,7 +148,7 @@ pub fn write_world_and_predictions(
             let mut b = EvalBox::new(token, t, size, yaw_q(rng.random_range(-3.1..3.1)), class);
             b.velocity = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)];
             b.detection_score = score(&mut rng, 0.0, 0.6);
-            b.attribute_name = random_attr(&mut rng, class);
+            b.attribute_name = random_attr(&mut rng, class).into();
             out.push(b);
         }
         sub.results.add_boxes(token, out);

@@ -7,11 +7,11 @@
 //! the class in its sample (strictly closer wins, so the first of equally close boxes in
 //! ground-truth order is taken) when that distance is below the threshold.
 
-use rayon::prelude::*;
 use super::boxes::{EvalBox, EvalBoxes};
 use super::config::{DetectionConfig, TpMetric};
 use super::measures::{attr_acc, center_distance, scale_iou, velocity_l2, yaw_diff};
 use super::numpy_compat::{cummean, interp, linspace_unit, mean, py_round};
+use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// Precision, confidence and running-mean TP errors on the 101 recall points 0, 0.01, ..., 1
@@ -92,7 +92,7 @@ impl<'a> Prepared<'a> {
             let listed = gt.position(token);
             for b in boxes {
                 if let Some(c) = cfg.class_index(&b.detection_name) {
-                    let s = if b.sample_token == token {
+                    let s = if *b.sample_token == *token {
                         listed
                     } else {
                         gt.position(&b.sample_token)
@@ -358,7 +358,7 @@ mod tests {
     fn gt_without_attribute_gives_nan_accuracy_then_ones() {
         let mut g = EvalBoxes::new();
         let mut b = gt("a", 0.0, "car");
-        b.attribute_name.clear();
+        b.attribute_name = "".into();
         b.velocity = [f64::NAN; 2];
         g.add_boxes("a", [b]);
         let mut p = EvalBoxes::new();

@@ -7,11 +7,12 @@
 
 use rayon::prelude::*;
 use std::collections::HashMap;
+use std::sync::Arc;
 
 /// One box in the evaluation, ground truth or prediction.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalBox {
-    pub sample_token: String,
+    pub sample_token: Arc<str>,
     /// Centre: global frame for TruckScenes, ego frame for OmniHD.
     pub translation: [f64; 3],
     /// Width, length, height.
@@ -25,11 +26,11 @@ pub struct EvalBox {
     pub ego_translation: [f64; 3],
     /// LiDAR + radar points inside a ground-truth box; -1 when unknown (predictions).
     pub num_pts: i64,
-    pub detection_name: String,
+    pub detection_name: Arc<str>,
     /// -1 for ground truth.
     pub detection_score: f64,
     /// "" when none.
-    pub attribute_name: String,
+    pub attribute_name: Arc<str>,
     /// OmniHD's visibility flag (boxes are evaluated only where it is 1); `None` = not given,
     /// treated as 1 as the OmniHD devkit does.
     pub visibility: Option<i64>,
@@ -46,16 +47,16 @@ impl EvalBox {
         detection_name: &str,
     ) -> Self {
         Self {
-            sample_token: sample_token.to_string(),
+            sample_token: sample_token.into(),
             translation,
             size,
             rotation,
             velocity: [0.0, 0.0],
             ego_translation: [0.0; 3],
             num_pts: -1,
-            detection_name: detection_name.to_string(),
+            detection_name: detection_name.into(),
             detection_score: -1.0,
-            attribute_name: String::new(),
+            attribute_name: "".into(),
             visibility: None,
         }
     }

@@ -233,11 +233,11 @@ fn convert_sample(token: String, boxes: Vec<RawBox>) -> Result<(String, Vec<Eval
             ego_translation: [0.0; 3],
             // Python's int() truncates toward zero.
             num_pts: r.num_pts.map(|n| n.trunc() as i64).unwrap_or(-1),
-            detection_name: r.detection_name,
+            detection_name: r.detection_name.into(),
             detection_score: score,
-            attribute_name: r.attribute_name,
+            attribute_name: r.attribute_name.into(),
             visibility: r.visibility,
-            sample_token: r.sample_token,
+            sample_token: r.sample_token.into(),
         });
     }
     Ok((token, out))
@@ -655,25 +655,27 @@ fn validate_sample(token: &str, boxes: &[EvalBox], cfg: &DetectionConfig) -> Res
             field,
             value,
         };
-        if b.sample_token != token {
+        if *b.sample_token != *token {
             return Err(EvalError::TokenMismatch {
                 sample_token: token.into(),
                 index,
-                box_token: b.sample_token.clone(),
+                box_token: b.sample_token.to_string(),
             });
         }
         if cfg.class_index(&b.detection_name).is_none() {
             return Err(EvalError::UnknownClass {
                 sample_token: token.into(),
                 index,
-                name: b.detection_name.clone(),
+                name: b.detection_name.to_string(),
             });
         }
-        if !b.attribute_name.is_empty() && !cfg.attribute_names.contains(&b.attribute_name) {
+        if !b.attribute_name.is_empty()
+            && !cfg.attribute_names.iter().any(|a| **a == *b.attribute_name)
+        {
             return Err(EvalError::UnknownAttribute {
                 sample_token: token.into(),
                 index,
-                name: b.attribute_name.clone(),
+                name: b.attribute_name.to_string(),
             });
         }
         if !b.detection_score.is_finite() {
@@ -744,7 +746,10 @@ mod tests {
             );
         }
         let no_ascii = "中".repeat(100);
-        assert_eq!(utf8_in_pieces(no_ascii.as_bytes(), 4), Some(no_ascii.as_str()));
+        assert_eq!(
+            utf8_in_pieces(no_ascii.as_bytes(), 4),
+            Some(no_ascii.as_str())
+        );
     }
 
     #[test]
@@ -896,7 +901,7 @@ mod tests {
                         [x, 0.0]
                     };
                     b.attribute_name = if j % 3 == 0 {
-                        String::new()
+                        "".into()
                     } else {
                         "vehicle.moving".into()
                     };

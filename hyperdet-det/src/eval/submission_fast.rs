@@ -19,6 +19,7 @@
 use super::boxes::EvalBox;
 use super::error::EvalError;
 use super::submission::Converted;
+use std::sync::Arc;
 
 /// serde_json's `POW10` table, `1e0` ..= `1e308` (Rust literals, correctly rounded, as there).
 #[rustfmt::skip]
@@ -112,6 +113,8 @@ struct Cursor<'a> {
     s: &'a str,
     b: &'a [u8],
     i: usize,
+    /// Class and attribute names seen so far, shared by every box that carries them.
+    names: Vec<Arc<str>>,
 }
 
 impl<'a> Cursor<'a> {
@@ -120,6 +123,23 @@ impl<'a> Cursor<'a> {
             s,
             b: s.as_bytes(),
             i: 0,
+            names: Vec::new(),
+        }
+    }
+
+    /// `name` as a shared string (the runs hold a dozen distinct names).
+    fn intern(&mut self, name: &str) -> Arc<str> {
+        match self
+            .names
+            .iter()
+            .find(|n| same_bytes(n.as_bytes(), name.as_bytes()))
+        {
+            Some(n) => n.clone(),
+            None => {
+                let n: Arc<str> = name.into();
+                self.names.push(n.clone());
+                n
+            }
         }
     }
 
@@ -447,7 +467,7 @@ impl<'a> Cursor<'a> {
 
     /// One box object; its conversion error (token, array lengths) comes back as `Err`, in the
     /// order `submission::convert_sample` checks.
-    fn read_box(&mut self, token: &str, index: usize) -> Option<Result<EvalBox, EvalError>> {
+    fn read_box(&mut self, token: &Arc<str>, index: usize) -> Option<Result<EvalBox, EvalError>> {
         self.eat(b'{')?;
         let mut sample_token = None;
         let mut translation = None;
@@ -516,10 +536,12 @@ impl<'a> Cursor<'a> {
         self.i += 1;
         let (sample_token, detection_name) = (sample_token?, detection_name?);
         let (translation, size, rotation, velocity) = (translation?, size?, rotation?, velocity?);
+        let detection_name = self.intern(detection_name);
+        let attribute_name = self.intern(attribute_name.unwrap_or(""));
         Some((|| {
             if !same_bytes(sample_token.as_bytes(), token.as_bytes()) {
                 return Err(EvalError::TokenMismatch {
-                    sample_token: token.into(),
+                    sample_token: token.to_string(),
                     index,
                     box_token: sample_token.into(),
                 });
@@ -552,20 +574,21 @@ impl<'a> Cursor<'a> {
                     .flatten()
                     .map(|n: f64| n.trunc() as i64)
                     .unwrap_or(-1),
-                detection_name: detection_name.into(),
+                detection_name,
                 detection_score: match detection_score {
                     None => -1.0,
                     Some(v) => v.unwrap_or(f64::NAN),
                 },
-                attribute_name: attribute_name.unwrap_or("").into(),
+                attribute_name,
                 visibility,
-                sample_token: sample_token.into(),
+                sample_token: token.clone(),
             })
         })())
     }
 
     /// One sample's box list, at its `[`: the boxes, or the first conversion error.
     fn read_sample(&mut self, token: &str) -> Option<Result<Vec<EvalBox>, EvalError>> {
+        let token: Arc<str> = token.into();
         self.eat(b'[')?;
         let mut boxes = Ok(Vec::new());
         self.ws();
@@ -575,7 +598,7 @@ impl<'a> Cursor<'a> {
         let mut index = 0;
         loop {
             self.ws();
-            let b = self.read_box(token, index)?;
+            let b = self.read_box(&token, index)?;
             // After an error the rest is still read: a later syntax error wins, as in the
             // serde reader, which parses the whole list before converting it.
             match (&mut boxes, b) {

@@ -182,7 +182,7 @@ fn load_gt_with(
             let mut b = EvalBox::new(token, a.translation, a.size, a.rotation, class);
             b.velocity = [v[0], v[1]];
             b.num_pts = a.num_lidar_pts + a.num_radar_pts;
-            b.attribute_name = attribute_name;
+            b.attribute_name = attribute_name.into();
             boxes.push(b);
         }
         gt.add_boxes(token, boxes);
@@ -223,7 +223,7 @@ fn filter_eval_boxes(
         let in_range = cfg
             .class_index(&b.detection_name)
             .is_some_and(|c| cfg.class_range[c].1.contains(b.ego_translation));
-        let in_rack = matches!(b.detection_name.as_str(), "bicycle" | "motorcycle")
+        let in_rack = matches!(&*b.detection_name, "bicycle" | "motorcycle")
             && racks[s]
                 .iter()
                 .any(|&(c, wlh, q)| devkit_point_in_box(c, wlh, q, b.translation));

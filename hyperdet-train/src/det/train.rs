@@ -392,7 +392,7 @@ pub fn to_eval_box(token: &str, d: &Detection, global_from_ego: &Pose) -> EvalBo
         [0.0, 0.0]
     };
     b.detection_score = f64::from(d.score);
-    b.attribute_name = attribute_of(&d.class, v[0].hypot(v[1])).to_string();
+    b.attribute_name = attribute_of(&d.class, v[0].hypot(v[1])).into();
     b
 }
 
