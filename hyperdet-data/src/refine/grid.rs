@@ -509,7 +509,26 @@ impl GroupGrid {
     }
 
     /// Whether some point of group `g` lies within `r` of `p`.
+    ///
+    /// The points of `g` in `p`'s own cell are tried first, straight from the cell's run (when
+    /// one of them is close enough, as is usual for a radius of a cell or more, no search
+    /// region is set up at all).
     pub fn any_group_within(&self, p: [f32; 3], r: f32, g: u8) -> bool {
+        if usize::from(g) >= self.groups
+            || !(p.iter().all(|v| v.is_finite()) && r.is_finite() && r >= 0.0)
+        {
+            return false;
+        }
+        let (ox, oy) = self.fine_of(&p);
+        let b = ((oy / self.sub) * self.nx + ox / self.sub) * self.groups + usize::from(g);
+        let (a, e) = (self.start[b] as usize, self.start[b + 1] as usize);
+        let r2 = r * r;
+        let near = |q: &[f32; 3]| {
+            (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2) <= r2
+        };
+        if self.sorted[a..e].iter().any(near) {
+            return true;
+        }
         !self.visit_group_within(p, r, g, |_, _| false)
     }
 
@@ -644,5 +663,15 @@ mod tests {
         let g = XyGrid::new(&[[0.0, 0.0, 0.0]], 1.0);
         assert!(!g.any_within([f32::NAN, 0.0, 0.0], 5.0));
         assert_eq!(g.count_within([0.0, 0.0, 0.0], 0.0, None, 10), 1);
+        // The own-cell shortcut of `any_group_within` answers as the full query does for
+        // radii that the query refuses and for non-finite points.
+        let g = GroupGrid::new(&[[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]], &[0, 1], 2, 5.0, 1.0, None);
+        for r in [f32::INFINITY, f32::NAN, -1.0] {
+            assert!(!g.any_group_within([0.0, 0.0, 0.0], r, 1), "r {r}");
+        }
+        assert!(!g.any_group_within([f32::NAN, 0.0, 0.0], 1.0, 1));
+        assert!(g.any_group_within([0.0, 0.0, 0.0], 0.5, 1));
+        assert!(!g.any_group_within([0.0, 0.0, 0.0], 0.4, 1));
+        assert!(!g.any_group_within([0.0, 0.0, 0.0], 1.0, 2));
     }
 }
