@@ -192,7 +192,9 @@ fn main() {
          within tau_d (so outside its FoV): {:?}",
         why[0], why[1]
     );
-    println!("  by range <15 / 15-30 / 30-50 m: {removed_near_range:?}; by z <0.5 / 0.5-2 / 2-4 / >4 m: {removed_near_z:?}");
+    println!(
+        "  by range <15 / 15-30 / 30-50 m: {removed_near_range:?}; by z <0.5 / 0.5-2 / 2-4 / >4 m: {removed_near_z:?}"
+    );
     let n_lost: usize = lost[1..5].iter().sum();
     println!(
         "nonground LiDAR within 50 m: {lidar_total}, covered by radar {covered} ({:.3}), \
@@ -201,6 +203,9 @@ fn main() {
         n_lost as f64 / covered.max(1) as f64
     );
     for (name, n) in lost_names.iter().zip(lost) {
-        println!("  lost {name:<26} {n:>7} ({:.3})", n as f64 / n_lost.max(1) as f64);
+        println!(
+            "  lost {name:<26} {n:>7} ({:.3})",
+            n as f64 / n_lost.max(1) as f64
+        );
     }
 }

@@ -665,7 +665,14 @@ mod tests {
         assert_eq!(g.count_within([0.0, 0.0, 0.0], 0.0, None, 10), 1);
         // The own-cell shortcut of `any_group_within` answers as the full query does for
         // radii that the query refuses and for non-finite points.
-        let g = GroupGrid::new(&[[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]], &[0, 1], 2, 5.0, 1.0, None);
+        let g = GroupGrid::new(
+            &[[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]],
+            &[0, 1],
+            2,
+            5.0,
+            1.0,
+            None,
+        );
         for r in [f32::INFINITY, f32::NAN, -1.0] {
             assert!(!g.any_group_within([0.0, 0.0, 0.0], r, 1), "r {r}");
         }

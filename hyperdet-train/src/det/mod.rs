@@ -148,6 +148,14 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
     let ds = Dataset::open(&cfg.data.root)
         .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
     let mut tokens = ds.split_keyframes(&cfg.data.val_split)?;
+    if tokens.is_empty() {
+        anyhow::bail!(
+            "split {:?} of {} has no keyframes to time (data.val_split of {})",
+            cfg.data.val_split,
+            cfg.data.root.display(),
+            a.config.display()
+        );
+    }
     tokens.truncate(a.frames.max(1));
     let plain = Device::flex();
     let model = train::init_model(&cfg, &plain)?;
@@ -228,9 +236,13 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
         "  end to end (voxelize + forward + decode) {:.1} ms per keyframe (median)",
         median(decode_ms)
     );
-    println!(
-        "  training step (batch {bs}, forward + loss + backward + optimiser) {:.0} ms (median)",
-        median(step_ms)
-    );
+    if step_ms.is_empty() {
+        println!("  training step: not timed (--no-train)");
+    } else {
+        println!(
+            "  training step (batch {bs}, forward + loss + backward + optimiser) {:.0} ms (median)",
+            median(step_ms)
+        );
+    }
     Ok(())
 }
