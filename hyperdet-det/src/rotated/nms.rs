@@ -37,6 +37,24 @@ pub fn rotated_nms(boxes: &[Box3], scores: &[f32], config: &NmsConfig) -> Vec<us
     order.truncate(config.pre_max);
     let mut suppressed = vec![false; order.len()];
     let mut keep = Vec::new();
+    // Bounding circles (centre, radius) of the candidates: pairs whose circles are apart have
+    // IoU 0 and are passed over without the polygon clipping (most pairs, and the circles of
+    // `bev_intersection` cost a `hypot` per pair). With a negative threshold an IoU of 0
+    // suppresses, so every pair is computed.
+    let circles: Vec<[f64; 3]> = order
+        .iter()
+        .map(|&i| {
+            let b = &boxes[i];
+            let r = 0.5 * (b.wlh.x * b.wlh.x + b.wlh.y * b.wlh.y).sqrt();
+            [b.center.x, b.center.y, r]
+        })
+        .collect();
+    let apart = |i: usize, j: usize| {
+        let ([xi, yi, ri], [xj, yj, rj]) = (circles[i], circles[j]);
+        let (dx, dy, r) = (xi - xj, yi - yj, ri + rj);
+        // A margin keeps near-touching pairs on the exact path.
+        config.iou_threshold >= 0.0 && dx * dx + dy * dy > r * r * (1.0 + 1e-9)
+    };
     for i in 0..order.len() {
         if suppressed[i] {
             continue;
@@ -47,7 +65,10 @@ pub fn rotated_nms(boxes: &[Box3], scores: &[f32], config: &NmsConfig) -> Vec<us
         }
         let kept = &boxes[order[i]];
         for j in i + 1..order.len() {
-            if !suppressed[j] && bev_iou(kept, &boxes[order[j]]) > config.iou_threshold {
+            if !suppressed[j]
+                && !apart(i, j)
+                && bev_iou(kept, &boxes[order[j]]) > config.iou_threshold
+            {
                 suppressed[j] = true;
             }
         }

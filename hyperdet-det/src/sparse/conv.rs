@@ -278,6 +278,8 @@ impl SparseConv {
         } else {
             match formulation {
                 Formulation::NeighbourTable => neighbour_table(x, weight, &rules),
+                // Without autodiff no gradient can be asked for: the host path.
+                Formulation::RuleBook if !x.is_autodiff() => per_offset_host(x, weight, &rules),
                 Formulation::RuleBook => per_offset(x, weight, &rules),
                 Formulation::RuleBookBatched => batched(x, weight, &rules),
             }
@@ -337,6 +339,36 @@ fn per_offset<const S: usize>(x: Tensor<2>, weight: Tensor<3>, rules: &RuleBook<
         out = out.select_assign(0, rule.output.clone(), product, IndexingUpdateOp::Add);
     }
     out
+}
+
+/// [`per_offset`] on host buffers ([`super::host`]), for tensors without autodiff; the tensor
+/// path where the data cannot be read as `f32`.
+fn per_offset_host<const S: usize>(
+    x: Tensor<2>,
+    weight: Tensor<3>,
+    rules: &RuleBook<S>,
+) -> Tensor<2> {
+    let [n_in, cin] = x.dims();
+    let [_, _, cout] = weight.dims();
+    let device = x.device();
+    let (Ok(xs), Ok(ws)) = (
+        x.clone().into_data().try_into_vec::<f32>(),
+        weight.clone().into_data().try_into_vec::<f32>(),
+    ) else {
+        return per_offset(x, weight, rules);
+    };
+    let out = super::host::per_offset(
+        &xs,
+        &ws,
+        [n_in, cin, cout],
+        rules.out_len(),
+        rules.geometry().identity_offset(),
+        rules.host_offset_pairs(),
+    );
+    Tensor::from_data(
+        burn::tensor::TensorData::new(out, [rules.out_len(), cout]),
+        &device,
+    )
 }
 
 fn batched<const S: usize>(x: Tensor<2>, weight: Tensor<3>, rules: &RuleBook<S>) -> Tensor<2> {

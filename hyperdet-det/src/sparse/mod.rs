@@ -18,6 +18,7 @@ pub mod conv;
 pub mod error;
 pub mod geometry;
 pub mod hash;
+mod host;
 pub mod norm;
 pub mod rules;
 pub mod sites;

@@ -30,6 +30,7 @@ pub struct RuleBook<const S: usize> {
     table: OnceLock<Tensor<1, Int>>,
     pairs: OnceLock<OffsetPairs>,
     padded: OnceLock<Option<PaddedPairs>>,
+    host_pairs: OnceLock<Vec<HostRule>>,
 }
 
 /// Formulation (a), one product per offset: the (input, output) rows of each offset that has
@@ -44,6 +45,14 @@ pub struct OffsetRule {
     pub input: Tensor<1, Int>,
     pub output: Tensor<1, Int>,
     pub len: usize,
+}
+
+/// One offset's pairs on the host (the inference path of formulation (a)).
+#[derive(Debug, Clone)]
+pub struct HostRule {
+    pub offset: usize,
+    pub input: Vec<u32>,
+    pub output: Vec<u32>,
 }
 
 /// Formulation (a) batched: the pairs of each offset (identity left out) padded to the largest
@@ -85,6 +94,7 @@ impl<const S: usize> RuleBook<S> {
             table: OnceLock::new(),
             pairs: OnceLock::new(),
             padded: OnceLock::new(),
+            host_pairs: OnceLock::new(),
         })
     }
 
@@ -129,34 +139,55 @@ impl<const S: usize> RuleBook<S> {
         })
     }
 
+    /// The non-identity offsets' (input, output) pairs, offsets without pairs left out.
     fn pair_lists(&self) -> Vec<(usize, Vec<i64>, Vec<i64>)> {
-        let k = self.geometry.kernel_volume();
-        let identity = self.geometry.identity_offset();
-        let sentinel = self.in_len as u32;
-        let nb = &self.neighbours;
-        let out_len = self.out_len();
-        let collect = |off: usize| {
-            let mut input = Vec::new();
-            let mut output = Vec::new();
-            for o in 0..out_len {
-                let r = nb[o * k + off];
-                if r != sentinel {
-                    input.push(i64::from(r));
-                    output.push(o as i64);
+        self.host_offset_pairs()
+            .iter()
+            .map(|r| {
+                (
+                    r.offset,
+                    r.input.iter().map(|&v| i64::from(v)).collect(),
+                    r.output.iter().map(|&v| i64::from(v)).collect(),
+                )
+            })
+            .collect()
+    }
+
+    /// The non-identity offsets' pairs as host index lists (made once).
+    pub fn host_offset_pairs(&self) -> &[HostRule] {
+        self.host_pairs.get_or_init(|| {
+            let k = self.geometry.kernel_volume();
+            let identity = self.geometry.identity_offset();
+            let sentinel = self.in_len as u32;
+            let nb = &self.neighbours;
+            let out_len = self.out_len();
+            // One pass over the table (row by row) counts, a second fills.
+            let mut counts = vec![0usize; k];
+            for row in nb.chunks_exact(k.max(1)) {
+                for (c, &r) in counts.iter_mut().zip(row) {
+                    *c += usize::from(r != sentinel);
                 }
             }
-            (off, input, output)
-        };
-        let offsets: Vec<usize> = (0..k).filter(|&o| Some(o) != identity).collect();
-        let lists: Vec<_> = if nb.len() >= 1 << 14 {
-            offsets.into_par_iter().map(collect).collect()
-        } else {
-            offsets.into_iter().map(collect).collect()
-        };
-        lists
-            .into_iter()
-            .filter(|(_, i, _)| !i.is_empty())
-            .collect()
+            let mut rules: Vec<HostRule> = (0..k)
+                .map(|offset| HostRule {
+                    offset,
+                    input: Vec::with_capacity(counts[offset]),
+                    output: Vec::with_capacity(counts[offset]),
+                })
+                .collect();
+            for o in 0..out_len {
+                for (off, &r) in nb[o * k..(o + 1) * k].iter().enumerate() {
+                    if r != sentinel {
+                        rules[off].input.push(r);
+                        rules[off].output.push(o as u32);
+                    }
+                }
+            }
+            rules
+                .into_iter()
+                .filter(|r| Some(r.offset) != identity && !r.input.is_empty())
+                .collect()
+        })
     }
 
     /// Formulation (a): the pairs per offset.
