@@ -85,10 +85,7 @@ pub(crate) fn per_offset(
     let mut product = vec![0.0f32; widest * cout];
     for r in rules {
         let np = r.input.len();
-        for (dst, &i) in gathered.chunks_exact_mut(cin).zip(&r.input) {
-            let i = i as usize;
-            dst.copy_from_slice(&x[i * cin..(i + 1) * cin]);
-        }
+        gather(&mut gathered, x, &r.input, cin);
         matmul_into(
             &mut product,
             &gathered,
@@ -96,14 +93,63 @@ pub(crate) fn per_offset(
             [np, cin, cout],
             false,
         );
-        for (src, &o) in product.chunks_exact(cout).zip(&r.output) {
-            let o = o as usize;
-            for (d, s) in out[o * cout..(o + 1) * cout].iter_mut().zip(src) {
-                *d += s;
+        scatter_add(&mut out, &product, &r.output, cout);
+    }
+    out
+}
+
+/// Rows `idx` of `x` (`c` columns) into the first rows of `dst`. Rows of the usual widths are
+/// copied as fixed-size arrays (inline vector moves; a `memcpy` call per row of 64-256 bytes
+/// costs more than the copy).
+fn gather(dst: &mut [f32], x: &[f32], idx: &[u32], c: usize) {
+    fn fixed<const C: usize>(dst: &mut [f32], x: &[f32], idx: &[u32]) {
+        for (d, &i) in dst.chunks_exact_mut(C).zip(idx) {
+            let i = i as usize * C;
+            let s: &[f32; C] = x[i..i + C].try_into().expect("C columns");
+            let d: &mut [f32; C] = d.try_into().expect("C columns");
+            *d = *s;
+        }
+    }
+    match c {
+        16 => fixed::<16>(dst, x, idx),
+        32 => fixed::<32>(dst, x, idx),
+        64 => fixed::<64>(dst, x, idx),
+        128 => fixed::<128>(dst, x, idx),
+        _ => {
+            for (d, &i) in dst.chunks_exact_mut(c).zip(idx) {
+                let i = i as usize * c;
+                d.copy_from_slice(&x[i..i + c]);
             }
         }
     }
-    out
+}
+
+/// `out[idx[r]] += src[r]` for the first rows of `src` (`c` columns).
+fn scatter_add(out: &mut [f32], src: &[f32], idx: &[u32], c: usize) {
+    fn fixed<const C: usize>(out: &mut [f32], src: &[f32], idx: &[u32]) {
+        for (s, &o) in src.chunks_exact(C).zip(idx) {
+            let o = o as usize * C;
+            let d: &mut [f32; C] = (&mut out[o..o + C]).try_into().expect("C columns");
+            let s: &[f32; C] = s.try_into().expect("C columns");
+            for k in 0..C {
+                d[k] += s[k];
+            }
+        }
+    }
+    match c {
+        16 => fixed::<16>(out, src, idx),
+        32 => fixed::<32>(out, src, idx),
+        64 => fixed::<64>(out, src, idx),
+        128 => fixed::<128>(out, src, idx),
+        _ => {
+            for (s, &o) in src.chunks_exact(c).zip(idx) {
+                let o = o as usize * c;
+                for (d, v) in out[o..o + c].iter_mut().zip(s) {
+                    *d += v;
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -123,6 +169,26 @@ mod tests {
         let mut e = [3.0; 4];
         matmul_into(&mut e, &[], &[], [2, 0, 2], false);
         assert_eq!(e, [0.0; 4]);
+    }
+
+    #[test]
+    fn gather_and_scatter_add_at_every_width() {
+        for c in [1usize, 3, 16, 32, 64, 128] {
+            let x: Vec<f32> = (0..4 * c).map(|v| v as f32).collect();
+            let idx = [2u32, 0, 2];
+            let mut g = vec![0.0; 3 * c];
+            gather(&mut g, &x, &idx, c);
+            for (r, &i) in idx.iter().enumerate() {
+                assert_eq!(&g[r * c..(r + 1) * c], &x[i as usize * c..(i as usize + 1) * c]);
+            }
+            let mut out = vec![1.0; 4 * c];
+            scatter_add(&mut out, &g, &idx, c);
+            for j in 0..c {
+                assert_eq!(out[j], 1.0 + x[j], "c {c}");
+                assert_eq!(out[c + j], 1.0, "c {c}");
+                assert_eq!(out[2 * c + j], 1.0 + 2.0 * x[2 * c + j], "c {c}");
+            }
+        }
     }
 
     #[test]

@@ -233,15 +233,24 @@ impl<const S: usize> RuleBook<S> {
 }
 
 /// The neighbour table of a submanifold layer: for each site and offset, the site at
-/// `site + displacement` (one hash lookup each; a row index that needs a third of the lookups
-/// measured slower at radar sparsity, where almost every lookup misses).
+/// `site + displacement`. Kernels are odd and centred, so offsets come in pairs `d`, `-d`
+/// (`o` and `K - 1 - o` in window order): `j = i + d` exactly when `i = j - d`. Only the
+/// offsets after the centre are looked up (one hash lookup each, in parallel over sites); the
+/// mirrored half is filled from them, and the centre is every site itself.
 fn submanifold_table<const S: usize>(input: &Sites<S>, disp: &[[i64; S]]) -> Vec<u32> {
     let k = disp.len();
-    let mut table = vec![input.len() as u32; input.len() * k];
+    let n = input.len();
+    let sentinel = n as u32;
+    let centre = k / 2;
+    let symmetric = k % 2 == 1
+        && disp[centre].iter().all(|&v| v == 0)
+        && (0..k).all(|o| (0..S).all(|a| disp[o][a] == -disp[k - 1 - o][a]));
+    let first = if symmetric { centre + 1 } else { 0 };
+    let mut table = vec![sentinel; n * k];
     let fill = |(i, slots): (usize, &mut [u32])| {
         let c = input.coords()[i];
         let b = input.batch()[i];
-        for (slot, d) in slots.iter_mut().zip(disp) {
+        for (slot, d) in slots[first..].iter_mut().zip(&disp[first..]) {
             let mut at = [0i64; S];
             for axis in 0..S {
                 at[axis] = i64::from(c[axis]) + d[axis];
@@ -255,6 +264,17 @@ fn submanifold_table<const S: usize>(input: &Sites<S>, disp: &[[i64; S]]) -> Vec
         table.par_chunks_mut(k).enumerate().for_each(fill);
     } else {
         table.chunks_mut(k).enumerate().for_each(fill);
+    }
+    if symmetric {
+        for i in 0..n {
+            table[i * k + centre] = i as u32;
+            for o in centre + 1..k {
+                let j = table[i * k + o];
+                if j != sentinel {
+                    table[j as usize * k + (k - 1 - o)] = i as u32;
+                }
+            }
+        }
     }
     table
 }
@@ -417,6 +437,58 @@ mod tests {
                     })
                     .unwrap_or(rows.len());
                 assert_eq!(book.neighbours()[o * 9 + k] as usize, want, "o {o} k {k}");
+            }
+        }
+    }
+
+    /// The table against a scan over all rows, on random 3D sites in unsorted row order,
+    /// three batches, sites on every face of a small grid, kernels 3, 5 (dilated) and 1.
+    #[test]
+    fn submanifold_table_matches_a_scan_on_random_sites() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let shape = [5usize, 9, 7];
+        let mut rows: Vec<[i32; 4]> = Vec::new();
+        while rows.len() < 400 {
+            let r = [
+                rng.random_range(0..3),
+                rng.random_range(0..shape[0] as i32),
+                rng.random_range(0..shape[1] as i32),
+                rng.random_range(0..shape[2] as i32),
+            ];
+            if !rows.contains(&r) {
+                rows.push(r);
+            }
+        }
+        let sites = Arc::new(Sites::<3>::from_bzyx(&rows, shape, 3).unwrap());
+        for (k, dilation) in [(3usize, 1usize), (5, 2), (1, 1)] {
+            let g = ConvGeometry::<3>::resolve(
+                ConvKind::Submanifold,
+                &[k],
+                &[1],
+                &[k / 2 * dilation],
+                &[dilation],
+            )
+            .unwrap();
+            let book = RuleBook::build(&sites, g).unwrap();
+            let disp = g.displacements();
+            for (o, ro) in rows.iter().enumerate() {
+                for (j, d) in disp.iter().enumerate() {
+                    let want = rows
+                        .iter()
+                        .position(|ri| {
+                            ri[0] == ro[0]
+                                && (0..3).all(|a| {
+                                    i64::from(ri[a + 1]) == i64::from(ro[a + 1]) + d[a]
+                                })
+                        })
+                        .unwrap_or(rows.len());
+                    assert_eq!(
+                        book.neighbours()[o * disp.len() + j] as usize,
+                        want,
+                        "k {k} site {o} offset {j}"
+                    );
+                }
             }
         }
     }
