@@ -73,6 +73,43 @@ pub(crate) fn per_offset(
     identity: Option<usize>,
     rules: &[HostRule],
 ) -> Vec<f32> {
+    let pairs: usize = rules.iter().map(|r| r.input.len()).sum();
+    let macs = (pairs + if identity.is_some() { n_in } else { 0 }) * cin * cout;
+    if macs >= PARALLEL_MACS && rules.len() >= 2 && rayon::current_num_threads() > 1 {
+        // Two halves of the offsets (by pairs) into two outputs, then their sum.
+        let mut acc = 0;
+        let split = rules
+            .iter()
+            .position(|r| {
+                acc += r.input.len();
+                2 * acc >= pairs
+            })
+            .map_or(rules.len() - 1, |p| p + 1)
+            .clamp(1, rules.len() - 1);
+        let (a, b) = rules.split_at(split);
+        let (mut out, other) = rayon::join(
+            || per_offset_serial(x, w, [n_in, cin, cout], n_out, identity, a),
+            || per_offset_serial(x, w, [n_in, cin, cout], n_out, None, b),
+        );
+        for (o, v) in out.iter_mut().zip(&other) {
+            *o += v;
+        }
+        return out;
+    }
+    per_offset_serial(x, w, [n_in, cin, cout], n_out, identity, rules)
+}
+
+/// Multiply-adds above which [`per_offset`] splits its offsets over two threads.
+const PARALLEL_MACS: usize = 2_000_000;
+
+fn per_offset_serial(
+    x: &[f32],
+    w: &[f32],
+    [n_in, cin, cout]: [usize; 3],
+    n_out: usize,
+    identity: Option<usize>,
+    rules: &[HostRule],
+) -> Vec<f32> {
     let mut out = vec![0.0f32; n_out * cout];
     let weight = |k: usize| &w[k * cin * cout..(k + 1) * cin * cout];
     if let Some(c) = identity {
@@ -179,7 +216,10 @@ mod tests {
             let mut g = vec![0.0; 3 * c];
             gather(&mut g, &x, &idx, c);
             for (r, &i) in idx.iter().enumerate() {
-                assert_eq!(&g[r * c..(r + 1) * c], &x[i as usize * c..(i as usize + 1) * c]);
+                assert_eq!(
+                    &g[r * c..(r + 1) * c],
+                    &x[i as usize * c..(i as usize + 1) * c]
+                );
             }
             let mut out = vec![1.0; 4 * c];
             scatter_add(&mut out, &g, &idx, c);
@@ -188,6 +228,37 @@ mod tests {
                 assert_eq!(out[c + j], 1.0, "c {c}");
                 assert_eq!(out[2 * c + j], 1.0 + 2.0 * x[2 * c + j], "c {c}");
             }
+        }
+    }
+
+    /// The two-thread split sums the same products as one pass (to rounding).
+    #[test]
+    fn split_over_threads_equals_one_pass() {
+        let (n, cin, cout, k) = (3000usize, 32usize, 32usize, 27usize);
+        let val = |i: usize| ((i * 2654435761) % 1000) as f32 / 1000.0 - 0.5;
+        let x: Vec<f32> = (0..n * cin).map(val).collect();
+        let w: Vec<f32> = (0..k * cin * cout).map(|i| val(i + 7)).collect();
+        let rules: Vec<HostRule> = (0..k)
+            .filter(|&o| o != 13)
+            .map(|o| HostRule {
+                offset: o,
+                input: (0..n as u32).filter(|i| (i + o as u32) % 3 == 0).collect(),
+                output: (0..n as u32)
+                    .filter(|i| (i + o as u32) % 3 == 0)
+                    .map(|i| (i * 7) % n as u32)
+                    .collect(),
+            })
+            .collect();
+        let macs = (rules.iter().map(|r| r.input.len()).sum::<usize>() + n) * cin * cout;
+        assert!(macs >= PARALLEL_MACS);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let split = pool.install(|| per_offset(&x, &w, [n, cin, cout], n, Some(13), &rules));
+        let serial = per_offset_serial(&x, &w, [n, cin, cout], n, Some(13), &rules);
+        for (a, b) in split.iter().zip(&serial) {
+            assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
         }
     }
 

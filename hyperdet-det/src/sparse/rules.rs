@@ -478,9 +478,8 @@ mod tests {
                         .iter()
                         .position(|ri| {
                             ri[0] == ro[0]
-                                && (0..3).all(|a| {
-                                    i64::from(ri[a + 1]) == i64::from(ro[a + 1]) + d[a]
-                                })
+                                && (0..3)
+                                    .all(|a| i64::from(ri[a + 1]) == i64::from(ro[a + 1]) + d[a])
                         })
                         .unwrap_or(rows.len());
                     assert_eq!(
