@@ -95,6 +95,8 @@ struct SparseRun<const S: usize> {
     gx: Vec<f32>,
     gw: Vec<f32>,
     gb: Vec<f32>,
+    /// The forward on a device without autodiff (the per-offset formulation's host path).
+    out_plain: Vec<f32>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -132,7 +134,32 @@ fn run_sparse<const S: usize>(
     let gw = to_vec(conv.weight.val().grad(&grads).unwrap());
     let gb = to_vec(conv.bias.as_ref().unwrap().val().grad(&grads).unwrap());
     let out_sites = out.sites().clone();
+    let plain = Device::flex();
+    let conv_plain = config
+        .init_with::<S>(
+            Tensor::from_data(TensorData::new(weight.to_vec(), [k, cin, cout]), &plain),
+            Some(Tensor::from_data(
+                TensorData::new(bias.to_vec(), [cout]),
+                &plain,
+            )),
+        )
+        .unwrap();
+    let x_plain =
+        Tensor::<2>::from_data(TensorData::new(feats.to_vec(), [sites.len(), cin]), &plain);
+    let out_plain = conv_plain
+        .forward_with(
+            &SparseTensor::new(x_plain, Arc::clone(sites)).unwrap(),
+            formulation,
+        )
+        .unwrap();
+    assert_eq!(
+        out_plain.sites().coords(),
+        out_sites.coords(),
+        "plain-device sites"
+    );
+    let out_plain = to_vec(out_plain.into_features());
     SparseRun {
+        out_plain,
         out_batch: out_sites.batch().to_vec(),
         out_coords: out_sites.coords().to_vec(),
         out_shape: out_sites.spatial_shape(),
@@ -469,6 +496,12 @@ fn check_case<const S: usize>(
             }
         }
         close(&run.out, &want, 1e-4, &format!("{what}: forward"));
+        close(
+            &run.out_plain,
+            &want,
+            1e-4,
+            &format!("{what}: forward without autodiff"),
+        );
         // d/dx at the active input sites.
         let mut want = Vec::with_capacity(run.gx.len());
         for (b, c) in batch.iter().zip(&coords) {

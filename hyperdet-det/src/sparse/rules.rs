@@ -153,7 +153,9 @@ impl<const S: usize> RuleBook<S> {
             .collect()
     }
 
-    /// The non-identity offsets' pairs as host index lists (made once).
+    /// The non-identity offsets' pairs as host index lists (made once), each sorted by output
+    /// row. For a submanifold layer the pairs of `-d` are those of `d` with input and output
+    /// swapped, so only the offsets after the centre are scanned (then sorted by output row).
     pub fn host_offset_pairs(&self) -> &[HostRule] {
         self.host_pairs.get_or_init(|| {
             let k = self.geometry.kernel_volume();
@@ -161,32 +163,64 @@ impl<const S: usize> RuleBook<S> {
             let sentinel = self.in_len as u32;
             let nb = &self.neighbours;
             let out_len = self.out_len();
-            // One pass over the table (row by row) counts, a second fills.
-            let mut counts = vec![0usize; k];
-            for row in nb.chunks_exact(k.max(1)) {
-                for (c, &r) in counts.iter_mut().zip(row) {
-                    *c += usize::from(r != sentinel);
-                }
-            }
-            let mut rules: Vec<HostRule> = (0..k)
-                .map(|offset| HostRule {
-                    offset,
-                    input: Vec::with_capacity(counts[offset]),
-                    output: Vec::with_capacity(counts[offset]),
-                })
-                .collect();
-            for o in 0..out_len {
-                for (off, &r) in nb[o * k..(o + 1) * k].iter().enumerate() {
+            let scan = |offset: usize| {
+                let mut input = Vec::new();
+                let mut output = Vec::new();
+                for o in 0..out_len {
+                    let r = nb[o * k + offset];
                     if r != sentinel {
-                        rules[off].input.push(r);
-                        rules[off].output.push(o as u32);
+                        input.push(r);
+                        output.push(o as u32);
                     }
                 }
+                HostRule {
+                    offset,
+                    input,
+                    output,
+                }
+            };
+            let mirrored = identity == Some(k / 2) && self.out_sites.len() == self.in_len && {
+                let d = self.geometry.displacements();
+                (0..k).all(|o| d[o].iter().zip(&d[k - 1 - o]).all(|(a, b)| *a == -*b))
+            };
+            let scanned: Vec<usize> = if mirrored {
+                (k / 2 + 1..k).collect()
+            } else {
+                (0..k).filter(|&o| Some(o) != identity).collect()
+            };
+            let mut rules: Vec<HostRule> = if nb.len() >= 1 << 14 {
+                scanned.into_par_iter().map(scan).collect()
+            } else {
+                scanned.into_iter().map(scan).collect()
+            };
+            if mirrored {
+                let mirror = |r: &HostRule| {
+                    // The mirror reads the output rows of `r` and writes its input rows:
+                    // (output, input) of the mirror, sorted by output row.
+                    let mut pairs: Vec<(u32, u32)> = r
+                        .input
+                        .iter()
+                        .copied()
+                        .zip(r.output.iter().copied())
+                        .collect();
+                    pairs.sort_unstable();
+                    HostRule {
+                        offset: k - 1 - r.offset,
+                        input: pairs.iter().map(|p| p.1).collect(),
+                        output: pairs.iter().map(|p| p.0).collect(),
+                    }
+                };
+                let mut back: Vec<HostRule> = if nb.len() >= 1 << 14 {
+                    rules.par_iter().map(mirror).collect()
+                } else {
+                    rules.iter().map(mirror).collect()
+                };
+                back.reverse();
+                back.append(&mut rules);
+                rules = back;
             }
+            rules.retain(|r| !r.input.is_empty());
             rules
-                .into_iter()
-                .filter(|r| Some(r.offset) != identity && !r.input.is_empty())
-                .collect()
         })
     }
 
@@ -472,6 +506,30 @@ mod tests {
             .unwrap();
             let book = RuleBook::build(&sites, g).unwrap();
             let disp = g.displacements();
+            // The host pairs (mirrored for half the offsets) are the table's, offset by
+            // offset, by output row.
+            let kv = disp.len();
+            let want: Vec<(usize, Vec<u32>, Vec<u32>)> = (0..kv)
+                .filter(|&o| Some(o) != g.identity_offset())
+                .map(|o| {
+                    let (mut i, mut out) = (Vec::new(), Vec::new());
+                    for r in 0..rows.len() {
+                        let v = book.neighbours()[r * kv + o];
+                        if v as usize != rows.len() {
+                            i.push(v);
+                            out.push(r as u32);
+                        }
+                    }
+                    (o, i, out)
+                })
+                .filter(|(_, i, _)| !i.is_empty())
+                .collect();
+            let got: Vec<(usize, Vec<u32>, Vec<u32>)> = book
+                .host_offset_pairs()
+                .iter()
+                .map(|r| (r.offset, r.input.clone(), r.output.clone()))
+                .collect();
+            assert_eq!(got, want, "k {k}: host pairs");
             for (o, ro) in rows.iter().enumerate() {
                 for (j, d) in disp.iter().enumerate() {
                     let want = rows
