@@ -15,6 +15,7 @@
 //! every failure is a [`PcdError`] naming the file.
 
 mod header;
+mod lzf_stream;
 mod read;
 mod typed;
 mod write;

@@ -102,9 +102,11 @@ fn decode_compressed(h: &PcdHeader, body: &[u8]) -> Result<Vec<Column>, PcdError
     let raw = if need == 0 {
         Vec::new()
     } else {
-        let out = lzf::decompress(&payload[..compressed], need).map_err(|e| PcdError::Corrupt {
-            path: PathBuf::new(),
-            reason: format!("LZF decompression failed: {e:?}"),
+        let out = super::lzf_stream::decompress(&payload[..compressed], need).map_err(|e| {
+            PcdError::Corrupt {
+                path: PathBuf::new(),
+                reason: format!("LZF decompression failed: {e}"),
+            }
         })?;
         if out.len() != need {
             return Err(PcdError::Corrupt {

@@ -115,21 +115,8 @@ fn column_le_bytes(d: &ColumnData) -> Vec<u8> {
     for_each_column!(d, v => v.iter().flat_map(|x| x.to_le_bytes()).collect())
 }
 
-/// LZF-compresses `raw`. Incompressible input (where the reference compressor gives up) is
-/// stored as a valid LZF stream of literal runs (control byte `len - 1`, at most 32 bytes each).
+/// LZF-compresses `raw` (`super::lzf_stream`; incompressible input is stored as literal
+/// runs, still a valid stream).
 fn lzf_compress(raw: &[u8]) -> Vec<u8> {
-    if raw.is_empty() {
-        return Vec::new();
-    }
-    match lzf::compress(raw) {
-        Ok(v) if !v.is_empty() => v,
-        _ => {
-            let mut out = Vec::with_capacity(raw.len() + raw.len() / 32 + 1);
-            for chunk in raw.chunks(32) {
-                out.push((chunk.len() - 1) as u8);
-                out.extend_from_slice(chunk);
-            }
-            out
-        }
-    }
+    super::lzf_stream::compress(raw)
 }
