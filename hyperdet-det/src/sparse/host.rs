@@ -242,9 +242,11 @@ mod tests {
             .filter(|&o| o != 13)
             .map(|o| HostRule {
                 offset: o,
-                input: (0..n as u32).filter(|i| (i + o as u32) % 3 == 0).collect(),
+                input: (0..n as u32)
+                    .filter(|i| (i + o as u32).is_multiple_of(3))
+                    .collect(),
                 output: (0..n as u32)
-                    .filter(|i| (i + o as u32) % 3 == 0)
+                    .filter(|i| (i + o as u32).is_multiple_of(3))
                     .map(|i| (i * 7) % n as u32)
                     .collect(),
             })
