@@ -59,6 +59,9 @@ fn main() {
     let mut why = [[0usize; 3]; 2];
     let mut removed_near_range = [0usize; 3];
     let mut removed_near_z = [0usize; 4];
+    // Removed returns near nonground LiDAR: why no other radar's field of view holds them
+    // (azimuth only, elevation only, both; over the other radars, the least-failing one).
+    let mut fov_fail = [0usize; 4];
     let (mut covered, mut lidar_total) = (0usize, 0usize);
     for k in keys.iter().step_by(step).take(n) {
         let f = ds.frame(k, &opts).unwrap();
@@ -168,6 +171,45 @@ fn main() {
                     .any(|j| j != c && per_ch[j].1.has_within(p.xyz, cfg.validate.tau_d));
                 let own = per_ch[c].1.count_within(p.xyz, cfg.validate.radius) - 1;
                 why[usize::from(other)][own.min(2)] += 1;
+                // Field-of-view test of every other radar at its newest sweep.
+                // [in some FoV, az ok only, el ok only, neither]
+                let mut best = 3usize;
+                for j in (0..cloud.channels.len()).filter(|&j| j != c) {
+                    let Some(sw) = cloud
+                        .sweeps
+                        .iter()
+                        .filter(|s| usize::from(s.channel) == j)
+                        .min_by(|a, b| a.dt.total_cmp(&b.dt))
+                    else {
+                        continue;
+                    };
+                    let q = sw
+                        .key_from_sensor
+                        .inverse()
+                        .transform_point(&nalgebra::Point3::new(
+                            f64::from(p.xyz[0]),
+                            f64::from(p.xyz[1]),
+                            f64::from(p.xyz[2]),
+                        ));
+                    let h = q.x.hypot(q.y);
+                    let rear = cfg.validate.fov.rear_channels.contains(&cloud.channels[j]);
+                    let az = if rear {
+                        cfg.validate.fov.rear_azimuth_deg
+                    } else {
+                        cfg.validate.fov.azimuth_deg
+                    };
+                    let az_ok = q.x >= (az * 0.5).to_radians().cos() * h;
+                    let el_ok =
+                        q.z.abs() <= (cfg.validate.fov.elevation_deg * 0.5).to_radians().tan() * h;
+                    let rank = match (az_ok, el_ok) {
+                        (true, true) => 0,
+                        (true, false) => 1,
+                        (false, true) => 2,
+                        (false, false) => 3,
+                    };
+                    best = best.min(rank);
+                }
+                fov_fail[best] += 1;
                 let range = p.xyz[0].hypot(p.xyz[1]);
                 removed_near_range[[15.0, 30.0].iter().filter(|&&r| range >= r).count()] += 1;
                 removed_near_z[[0.5, 2.0, 4.0].iter().filter(|&&z| p.xyz[2] >= z).count()] += 1;
@@ -194,6 +236,9 @@ fn main() {
     );
     println!(
         "  by range <15 / 15-30 / 30-50 m: {removed_near_range:?}; by z <0.5 / 0.5-2 / 2-4 / >4 m: {removed_near_z:?}"
+    );
+    println!(
+        "  outside every other radar's FoV [inside one (no return of it within tau_d), azimuth ok but elevation out, elevation ok but azimuth out, both out] (best other radar): {fov_fail:?}"
     );
     let n_lost: usize = lost[1..5].iter().sum();
     println!(

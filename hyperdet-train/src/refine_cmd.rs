@@ -42,8 +42,14 @@ impl RefineJobConfig {
             .check()
             .map_err(|e| anyhow::anyhow!("refine: {e}"))?;
         self.targets.check().map_err(|e| anyhow::anyhow!("{e}"))?;
-        if !(self.quality.delta > 0.0 && self.quality.max_range > 0.0) {
-            bail!("quality.delta and quality.max_range must be positive");
+        let d = self.quality.delta;
+        if !(d.is_finite() && d > 0.0) {
+            bail!("quality.delta must be a positive distance in metres, got {d}");
+        }
+        if let Some(r) = self.quality.max_range
+            && !(r > 0.0)
+        {
+            bail!("quality.max_range must be positive (leave it out for every range), got {r}");
         }
         Ok(())
     }
@@ -215,7 +221,8 @@ pub struct QualityArgs {
 pub struct QualityReport {
     pub keyframes: usize,
     pub delta_m: f32,
-    pub max_range_m: f32,
+    /// `None`: every range.
+    pub max_range_m: Option<f32>,
     pub lidar_reference: LidarReference,
     pub accumulated: QualityCounts,
     pub validated: QualityCounts,
@@ -287,10 +294,11 @@ pub fn render_quality(rep: &QualityReport) -> String {
         rep.compensated.quality(),
     );
     let mut s = format!(
-        "input quality over {} keyframes (delta {} m, within {} m, LiDAR reference: {}; counts pooled)\n",
+        "input quality over {} keyframes (delta {} m, {}, LiDAR reference: {}; counts pooled)\n",
         rep.keyframes,
         rep.delta_m,
-        rep.max_range_m,
+        rep.max_range_m
+            .map_or_else(|| "all ranges".to_string(), |r| format!("within {r} m")),
         match rep.lidar_reference {
             LidarReference::All => "all points",
             LidarReference::Nonground => "nonground points",

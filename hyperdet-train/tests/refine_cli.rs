@@ -86,6 +86,23 @@ fn quality_and_bench_run_and_bad_configs_fail_clearly() {
     let o = hyperdet(&["quality", root, "--config", cfg.path().to_str().unwrap()]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("tau_d"));
+    for (bad, key) in [
+        ("[quality]\nmax_range = -5.0\n", "quality.max_range"),
+        ("[quality]\ndelta = 0.0\n", "quality.delta"),
+        ("[quality]\nmax_rang = 50.0\n", "max_rang"),
+    ] {
+        std::fs::write(cfg.path(), bad).unwrap();
+        let o = hyperdet(&["quality", root, "--config", cfg.path().to_str().unwrap()]);
+        assert!(!o.status.success(), "{bad}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(key), "{bad}: {err}");
+    }
+    // Default: every range; a configured range is reported.
+    let o = hyperdet(&["quality", root]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("delta 2 m, all ranges"));
+    std::fs::write(cfg.path(), "[quality]\nmax_range = 50.0\n").unwrap();
+    let o = hyperdet(&["quality", root, "--config", cfg.path().to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("within 50 m"));
     let o = hyperdet(&["refine", "/nonexistent/root", "--out", "/tmp/x"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/root"));

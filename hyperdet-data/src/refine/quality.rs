@@ -10,11 +10,14 @@
 //! 1 - unsupported ratio and recall is on the LiDAR side (the paper's Table 2 decomposes
 //! consistently: P = 0.565 -> 0.588 with R = 0.807 -> 0.800); counts are pooled over all frames
 //! before dividing; the reference LiDAR is the Patchwork++ nonground keyframe LiDAR of every
-//! channel within `max_range` of the ego ([`LidarReference::Nonground`], the default: radar
-//! ground clutter is not counted as LiDAR-supported, and the recall is not dominated by road
-//! points), or every LiDAR point ([`LidarReference::All`]); boxes are those the evaluator keeps
-//! (detection class, at least one LiDAR or radar point) within `max_range`; returns are counted
-//! within `max_range` too.
+//! channel ([`LidarReference::Nonground`], the default: radar ground clutter is not counted as
+//! LiDAR-supported, and the recall is not dominated by road points), or every LiDAR point
+//! ([`LidarReference::All`]); boxes are those the evaluator keeps (detection class, at least one
+//! LiDAR or radar point). By default every return, LiDAR point and box counts, at any range
+//! (`max_range = None`): Table 2 measures the refinement's input, not the detector's 50 m
+//! evaluation range, and only at full range do the synthetic world's accumulated-cloud figures
+//! land near the paper's (README "Input quality"). `delta` defaults to 2 m: at the median
+//! range of real returns (~75 m, FORMATS.md) a 1 deg elevation error alone is 1.3 m.
 
 use crate::box_index::BoxIndex;
 use crate::cloud::{HyperCloud, Origin};
@@ -38,16 +41,16 @@ pub enum LidarReference {
 pub struct QualityConfig {
     /// Support distance, metres.
     pub delta: f32,
-    /// Range from the ego considered, metres (the paper's evaluation range, 50 m).
-    pub max_range: f32,
+    /// Horizontal range from the ego considered, metres; `None` (the default): everything.
+    pub max_range: Option<f32>,
     pub lidar_reference: LidarReference,
 }
 
 impl Default for QualityConfig {
     fn default() -> Self {
         Self {
-            delta: 1.0,
-            max_range: 50.0,
+            delta: 2.0,
+            max_range: None,
             lidar_reference: LidarReference::default(),
         }
     }
@@ -114,12 +117,12 @@ impl QualityCounts {
     }
 }
 
-fn within(p: &[f32; 3], r: f32) -> bool {
-    p[0] * p[0] + p[1] * p[1] <= r * r
+fn within(p: &[f32; 3], r: Option<f32>) -> bool {
+    r.is_none_or(|r| p[0] * p[0] + p[1] * p[1] <= r * r)
 }
 
 /// The keyframe LiDAR within range, in the ego frame.
-pub fn lidar_in_range(frame: &Frame, max_range: f32) -> Vec<[f32; 3]> {
+pub fn lidar_in_range(frame: &Frame, max_range: Option<f32>) -> Vec<[f32; 3]> {
     let mut out = Vec::new();
     for s in &frame.lidar {
         let m = super::accumulate::affine_f32(&s.meta.key_from_sensor(&frame.global_from_ego));
@@ -186,7 +189,9 @@ pub fn frame_counts(
         .filter(|a| {
             a.class.is_some()
                 && a.num_lidar_pts + a.num_radar_pts > 0
-                && a.box_ego.center.x.hypot(a.box_ego.center.y) <= f64::from(cfg.max_range)
+                && cfg
+                    .max_range
+                    .is_none_or(|r| a.box_ego.center.x.hypot(a.box_ego.center.y) <= f64::from(r))
         })
         .map(|a| a.box_ego)
         .collect();

@@ -14,7 +14,7 @@ use crate::geometry::Pose;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FovConfig {
-    /// Full horizontal opening, degrees (ARS 548: 100).
+    /// Full horizontal opening, degrees (ARS 548: 120, i.e. +-60 deg; all six TruckScenes radars are ARS 548s).
     pub azimuth_deg: f64,
     /// Full horizontal opening of the channels in `rear_channels`, degrees. TruckScenes' rear
     /// radars see 120 deg; the paper restricts them to 100 deg for validation (Sec. 3.3).
@@ -29,7 +29,7 @@ pub struct FovConfig {
 impl Default for FovConfig {
     fn default() -> Self {
         Self {
-            azimuth_deg: 100.0,
+            azimuth_deg: 120.0,
             rear_azimuth_deg: 100.0,
             rear_channels: vec!["RADAR_LEFT_BACK".into(), "RADAR_RIGHT_BACK".into()],
             elevation_deg: 28.0,

@@ -325,7 +325,7 @@ impl Default for RadarConfig {
         Self {
             rate_hz: 20.0,
             sensors: default_radars(),
-            fov_azimuth_deg: 100.0,
+            fov_azimuth_deg: 120.0,
             fov_azimuth_rear_deg: 120.0,
             fov_elevation_deg: 28.0,
             max_range_m: 190.0,
