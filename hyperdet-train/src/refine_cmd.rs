@@ -47,7 +47,7 @@ impl RefineJobConfig {
             bail!("quality.delta must be a positive distance in metres, got {d}");
         }
         if let Some(r) = self.quality.max_range
-            && !(r > 0.0)
+            && (r.is_nan() || r <= 0.0)
         {
             bail!("quality.max_range must be positive (leave it out for every range), got {r}");
         }
