@@ -1,7 +1,8 @@
 //! Speed of the sparse convolution formulations (ALGORITHMS.md section 7: (a) rule book per
 //! offset, (a) batched, (b) neighbour table) at radar layer sizes, forward (inference device)
-//! and forward + backward (autodiff device), plus the rule-book build; figures in
-//! `notes/issue6_sparse.md`.
+//! and forward + backward (autodiff device), plus the rule-book build
+//! (`cargo bench -p hyperdet-det --bench sparse`; the resulting default is explained on
+//! `Formulation::default`).
 //!
 //! The input is a synthetic refined radar keyframe voxelized on VoxelNeXt's grid at 0.2 m:
 //! `[40, 512, 512]` (z 8 m, x and y 102.4 m), ~20k active voxels: 300 objects of ~45 voxels

@@ -11,7 +11,8 @@
 //! their whole length even at grazing angles, as real ones do.
 //!
 //! The values were calibrated so that the synthetic `mini` world lands near the real TruckScenes
-//! statistics (FORMATS.md section 1, "Measured statistics"; see `notes/issue3.md`).
+//! statistics (FORMATS.md section 1, "Measured statistics"; the comparison table is in the
+//! README, "The synthetic world").
 
 /// Sensor response of one kind of surface.
 #[derive(Debug, Clone, Copy, PartialEq)]

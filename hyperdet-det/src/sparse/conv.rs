@@ -39,7 +39,7 @@ pub enum Formulation {
 impl Default for Formulation {
     /// (a) per offset: the fastest forward at every radar layer size measured, and the fastest
     /// forward + backward but at the sparsest (stride-1, 16-channel) layer, where
-    /// [`Formulation::RuleBookBatched`] wins (`notes/issue6_sparse.md`).
+    /// [`Formulation::RuleBookBatched`] wins (`cargo bench -p hyperdet-det --bench sparse`).
     fn default() -> Self {
         Formulation::RuleBook
     }
