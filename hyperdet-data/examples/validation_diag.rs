@@ -10,7 +10,7 @@ use hyperdet_data::metrics::PointIndex;
 use hyperdet_data::refine::compensate::static_residuals;
 use hyperdet_data::refine::targets::lidar_nonground;
 use hyperdet_data::refine::{
-    RefineConfig, SensorVelocitySource, TargetConfig, accumulate, validate,
+    ChannelFov, RefineConfig, SensorVelocitySource, TargetConfig, accumulate, validate,
 };
 use hyperdet_data::{Dataset, FrameOptions};
 
@@ -171,44 +171,19 @@ fn main() {
                     .any(|j| j != c && per_ch[j].1.has_within(p.xyz, cfg.validate.tau_d));
                 let own = per_ch[c].1.count_within(p.xyz, cfg.validate.radius) - 1;
                 why[usize::from(other)][own.min(2)] += 1;
-                // Field-of-view test of every other radar at its newest sweep.
-                // [in some FoV, az ok only, el ok only, neither]
-                let mut best = 3usize;
-                for j in (0..cloud.channels.len()).filter(|&j| j != c) {
-                    let Some(sw) = cloud
-                        .sweeps
-                        .iter()
-                        .filter(|s| usize::from(s.channel) == j)
-                        .min_by(|a, b| a.dt.total_cmp(&b.dt))
-                    else {
-                        continue;
-                    };
-                    let q = sw
-                        .key_from_sensor
-                        .inverse()
-                        .transform_point(&nalgebra::Point3::new(
-                            f64::from(p.xyz[0]),
-                            f64::from(p.xyz[1]),
-                            f64::from(p.xyz[2]),
-                        ));
-                    let h = q.x.hypot(q.y);
-                    let rear = cfg.validate.fov.rear_channels.contains(&cloud.channels[j]);
-                    let az = if rear {
-                        cfg.validate.fov.rear_azimuth_deg
-                    } else {
-                        cfg.validate.fov.azimuth_deg
-                    };
-                    let az_ok = q.x >= (az * 0.5).to_radians().cos() * h;
-                    let el_ok =
-                        q.z.abs() <= (cfg.validate.fov.elevation_deg * 0.5).to_radians().tan() * h;
-                    let rank = match (az_ok, el_ok) {
-                        (true, true) => 0,
-                        (true, false) => 1,
-                        (false, true) => 2,
-                        (false, false) => 3,
-                    };
-                    best = best.min(rank);
-                }
+                // The library's field-of-view test of every other radar (the range test
+                // passes within 50 m).
+                let best = (0..cloud.channels.len())
+                    .filter(|&j| j != c)
+                    .filter_map(|j| ChannelFov::of_channel(&cloud, &cfg.validate.fov, j))
+                    .map(|f| match f.test(p.xyz) {
+                        t if t.inside() => 0,
+                        t if t.azimuth => 1,
+                        t if t.elevation => 2,
+                        _ => 3,
+                    })
+                    .min()
+                    .unwrap_or(3);
                 fov_fail[best] += 1;
                 let range = p.xyz[0].hypot(p.xyz[1]);
                 removed_near_range[[15.0, 30.0].iter().filter(|&&r| range >= r).count()] += 1;

@@ -115,15 +115,19 @@ fn run_sparse<const S: usize>(
     let x = Tensor::<2>::from_data(TensorData::new(feats.to_vec(), [sites.len(), cin]), &dev)
         .require_grad();
     let input = SparseTensor::new(x.clone(), Arc::clone(sites)).unwrap();
-    let conv = config
-        .init_with::<S>(
-            Tensor::from_data(TensorData::new(weight.to_vec(), [k, cin, cout]), &dev),
-            Some(Tensor::from_data(
-                TensorData::new(bias.to_vec(), [cout]),
-                &dev,
-            )),
-        )
-        .unwrap();
+    // The same layer (weights, bias) on a device.
+    let layer = |dev: &Device| {
+        config
+            .init_with::<S>(
+                Tensor::from_data(TensorData::new(weight.to_vec(), [k, cin, cout]), dev),
+                Some(Tensor::from_data(
+                    TensorData::new(bias.to_vec(), [cout]),
+                    dev,
+                )),
+            )
+            .unwrap()
+    };
+    let conv = layer(&dev);
     let out = conv.forward_with(&input, formulation).unwrap();
     let n_out = out.len();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -135,15 +139,7 @@ fn run_sparse<const S: usize>(
     let gb = to_vec(conv.bias.as_ref().unwrap().val().grad(&grads).unwrap());
     let out_sites = out.sites().clone();
     let plain = Device::flex();
-    let conv_plain = config
-        .init_with::<S>(
-            Tensor::from_data(TensorData::new(weight.to_vec(), [k, cin, cout]), &plain),
-            Some(Tensor::from_data(
-                TensorData::new(bias.to_vec(), [cout]),
-                &plain,
-            )),
-        )
-        .unwrap();
+    let conv_plain = layer(&plain);
     let x_plain =
         Tensor::<2>::from_data(TensorData::new(feats.to_vec(), [sites.len(), cin]), &plain);
     let out_plain = conv_plain

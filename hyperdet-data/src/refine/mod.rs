@@ -17,7 +17,7 @@ pub use quality::{
     lidar_reference,
 };
 pub use targets::{TargetConfig, TargetStats, build_targets};
-pub use validate::{FovConfig, ValidateConfig, ValidateStats, validate};
+pub use validate::{ChannelFov, FovConfig, FovTest, ValidateConfig, ValidateStats, validate};
 
 use crate::cloud::HyperCloud;
 use crate::dataset::Frame;

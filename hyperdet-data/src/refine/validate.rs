@@ -107,18 +107,66 @@ pub struct ValidateStats {
     pub removed: usize,
 }
 
-/// One radar's field of view in the keyframe frame, tested without trigonometry:
-/// `|azimuth| <= a` as `q_x >= cos(a) h` (h the horizontal range), `|elevation| <= e` as
-/// `|q_z| <= tan(e) h`.
-struct Fov {
+/// One radar's field of view in the keyframe frame as validation tests it (at the radar's
+/// newest sweep of the window), without trigonometry: `|azimuth| <= a` as `q_x >= cos(a) h`
+/// (h the horizontal range), `|elevation| <= e` as `|q_z| <= tan(e) h`.
+#[derive(Debug, Clone)]
+pub struct ChannelFov {
     sensor_from_key: [[f32; 4]; 3],
     cos_half_az: f32,
     tan_half_el: f32,
     max_range2: f32,
 }
 
-impl Fov {
-    fn contains(&self, p: [f32; 3]) -> bool {
+/// Which parts of a field-of-view test a point passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FovTest {
+    pub range: bool,
+    pub azimuth: bool,
+    pub elevation: bool,
+}
+
+impl FovTest {
+    pub fn inside(&self) -> bool {
+        self.range && self.azimuth && self.elevation
+    }
+}
+
+impl ChannelFov {
+    /// Channel `c`'s field of view under `cfg`; `None` when the cloud has no sweep of it.
+    pub fn of_channel(cloud: &HyperCloud, cfg: &FovConfig, c: usize) -> Option<Self> {
+        let newest = cloud
+            .sweeps
+            .iter()
+            .filter(|s| s.channel as usize == c)
+            .min_by(|a, b| a.dt.total_cmp(&b.dt))?;
+        let az = if cfg.rear_channels.contains(&cloud.channels[c]) {
+            cfg.rear_azimuth_deg
+        } else {
+            cfg.azimuth_deg
+        };
+        Some(Self {
+            sensor_from_key: super::accumulate::affine_f32(&Pose::inverse(&newest.key_from_sensor)),
+            cos_half_az: (az * 0.5).to_radians().cos() as f32,
+            tan_half_el: (cfg.elevation_deg * 0.5).to_radians().tan() as f32,
+            max_range2: (cfg.max_range * cfg.max_range) as f32,
+        })
+    }
+
+    /// The three tests for keyframe-frame point `p`.
+    pub fn test(&self, p: [f32; 3]) -> FovTest {
+        let q = super::accumulate::apply(&self.sensor_from_key, p);
+        let h2 = q[0] * q[0] + q[1] * q[1];
+        let h = h2.sqrt();
+        FovTest {
+            range: h2 + q[2] * q[2] <= self.max_range2,
+            azimuth: q[0] >= self.cos_half_az * h,
+            elevation: q[2].abs() <= self.tan_half_el * h,
+        }
+    }
+
+    /// `test(p).inside()`, stopping at the first failed test (the hot path of [`validate`]).
+    pub fn contains(&self, p: [f32; 3]) -> bool {
         let q = super::accumulate::apply(&self.sensor_from_key, p);
         let h2 = q[0] * q[0] + q[1] * q[1];
         if h2 + q[2] * q[2] > self.max_range2 {
@@ -149,28 +197,8 @@ pub fn validate(cloud: &HyperCloud, cfg: &ValidateConfig) -> (Vec<bool>, Validat
         .map(|p| cloud.sweeps[p.sweep as usize].channel)
         .collect();
     // Per channel, its field of view at the newest sweep.
-    let fovs: Vec<Option<Fov>> = (0..n_ch)
-        .map(|c| {
-            let newest = cloud
-                .sweeps
-                .iter()
-                .filter(|s| s.channel as usize == c)
-                .min_by(|a, b| a.dt.total_cmp(&b.dt))?;
-            let rear = cfg.fov.rear_channels.contains(&cloud.channels[c]);
-            let az = if rear {
-                cfg.fov.rear_azimuth_deg
-            } else {
-                cfg.fov.azimuth_deg
-            };
-            Some(Fov {
-                sensor_from_key: super::accumulate::affine_f32(&Pose::inverse(
-                    &newest.key_from_sensor,
-                )),
-                cos_half_az: (az * 0.5).to_radians().cos() as f32,
-                tan_half_el: (cfg.fov.elevation_deg * 0.5).to_radians().tan() as f32,
-                max_range2: (cfg.fov.max_range * cfg.fov.max_range) as f32,
-            })
-        })
+    let fovs: Vec<Option<ChannelFov>> = (0..n_ch)
+        .map(|c| ChannelFov::of_channel(cloud, &cfg.fov, c))
         .collect();
     let grid = GroupGrid::new(
         &xyz,
@@ -215,4 +243,46 @@ pub fn validate(cloud: &HyperCloud, cfg: &ValidateConfig) -> (Vec<bool>, Validat
     }
     stats.removed = xyz.len() - stats.cross_supported - stats.self_supported;
     (keep, stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn fov_contains_is_the_three_tests() {
+        // Sensor frame = keyframe frame; 120 x 28 deg, 50 m.
+        let f = ChannelFov {
+            sensor_from_key: [
+                [1.0, 0.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0, 0.0],
+                [0.0, 0.0, 1.0, 0.0],
+            ],
+            cos_half_az: 60f32.to_radians().cos(),
+            tan_half_el: 14f32.to_radians().tan(),
+            max_range2: 2500.0,
+        };
+        // Closed form: az 59 / 61 deg, el 13 / 15 deg, range 49 / 51 m.
+        let at = |r: f32, az: f32, el: f32| {
+            let (az, el) = (az.to_radians(), el.to_radians());
+            [
+                r * el.cos() * az.cos(),
+                r * el.cos() * az.sin(),
+                r * el.sin(),
+            ]
+        };
+        assert!(f.contains(at(30.0, 59.0, 13.0)));
+        let t = f.test(at(30.0, 61.0, 13.0));
+        assert!(!t.azimuth && t.elevation && t.range && !f.contains(at(30.0, 61.0, 13.0)));
+        let t = f.test(at(30.0, -59.0, -15.0));
+        assert!(t.azimuth && !t.elevation && !f.contains(at(30.0, -59.0, -15.0)));
+        let t = f.test(at(51.0, 0.0, 0.0));
+        assert!(!t.range && t.azimuth && !f.contains(at(51.0, 0.0, 0.0)));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..10_000 {
+            let p = [0; 3].map(|_| rng.random_range(-60.0f32..60.0));
+            assert_eq!(f.contains(p), f.test(p).inside(), "{p:?}");
+        }
+    }
 }
