@@ -157,3 +157,122 @@ fn compare(root: &std::path::Path, fixture: &Value) -> usize {
     }
     compared
 }
+
+/// `fixtures/devkit_variants/` (`tools/devkit/make_table_variants.py`): variants of the
+/// devkit-style tables, each loaded by truckscenes-devkit 1.2.0 (its manifest records whether
+/// it loaded and, for those that did, that the devkit read exactly the base's view). Every
+/// variant the devkit loads (numeric or float `visibility.level`, extra keys of every type in
+/// every record, no `weather_annotation.json`, unused fields of foreign types or absent) must
+/// open here and read as the devkit read it; the genuinely broken ones (a dangling instance or
+/// visibility token, a missing required table, truncated JSON) must still be errors naming the
+/// table, token or file.
+#[test]
+fn reads_every_table_variant_as_the_devkit_does() {
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let base = fixtures.join("devkit_style");
+    let view: Value =
+        serde_json::from_str(include_str!("fixtures/devkit/devkit_style_view.json")).unwrap();
+    let manifest: Value =
+        serde_json::from_str(include_str!("fixtures/devkit_variants/manifest.json")).unwrap();
+    assert_eq!(manifest["devkit"], "truckscenes-devkit 1.2.0");
+    let version = manifest["version"].as_str().unwrap();
+    // What each broken variant's error must name.
+    let bad: &[(&str, &[&str])] = &[
+        (
+            "dangling_instance",
+            &[
+                "sample_annotation",
+                "instance_token",
+                "ffffffffffffffffffffffffffffffff",
+            ],
+        ),
+        (
+            "dangling_visibility",
+            &["sample_annotation", "visibility_token", "\"9\""],
+        ),
+        ("no_visibility_table", &["visibility.json"]),
+        ("truncated_sample", &["sample.json", "line 11"]),
+    ];
+    let variants = manifest["variants"].as_array().unwrap();
+    let mut loaded = 0;
+    for v in variants {
+        let name = v["name"].as_str().unwrap();
+        let d = tempfile::tempdir().unwrap();
+        // The variant's dataset, assembled as the script assembled it for the devkit.
+        for sub in ["samples", "sweeps"] {
+            copy_dir(&base.join(sub), &d.path().join(sub));
+        }
+        copy_dir(&base.join(version), &d.path().join(version));
+        for t in v["removed"].as_array().unwrap() {
+            let p = d
+                .path()
+                .join(version)
+                .join(format!("{}.json", t.as_str().unwrap()));
+            std::fs::remove_file(p).unwrap();
+        }
+        for t in v["changed"].as_array().unwrap() {
+            let f = format!("{}.json", t.as_str().unwrap());
+            std::fs::copy(
+                fixtures.join("devkit_variants").join(name).join(&f),
+                d.path().join(version).join(&f),
+            )
+            .unwrap();
+        }
+        let devkit_reads = v["devkit_loads"] == true && v["devkit_lookups"] == "ok";
+        match bad.iter().find(|(n, _)| *n == name) {
+            None => {
+                assert!(devkit_reads, "{name}: the devkit did not load it: {v}");
+                assert_eq!(v["view_equals_base"], true, "{name}");
+                let ds = Dataset::open(d.path()).unwrap_or_else(|e| panic!("{name}: {e}"));
+                assert!(compare(d.path(), &view) > 300, "{name}");
+                // The level is carried as text, whatever its JSON type.
+                let f = ds
+                    .frame(
+                        view["samples"][0]["token"].as_str().unwrap(),
+                        &FrameOptions::default(),
+                    )
+                    .unwrap();
+                let levels: Vec<&str> = f
+                    .annotations
+                    .iter()
+                    .map(|a| a.visibility.as_str())
+                    .collect();
+                let ok = match name {
+                    "level_numeric" => levels.iter().all(|l| ["1", "2", "3", "4"].contains(l)),
+                    "level_float_description_null" => levels
+                        .iter()
+                        .all(|l| ["0.4", "0.6", "0.8", "1.0"].contains(l)),
+                    "unused_fields_foreign_types" => levels.iter().all(|l| *l == "[0,40]"),
+                    "unused_fields_absent" => levels.iter().all(|l| l.is_empty()),
+                    _ => levels.iter().all(|l| l.starts_with('v')),
+                };
+                assert!(ok && !levels.is_empty(), "{name}: levels {levels:?}");
+                loaded += 1;
+            }
+            Some((_, names)) => {
+                assert!(
+                    !devkit_reads || name == "dangling_visibility",
+                    "{name}: {v}"
+                );
+                let e = Dataset::open(d.path()).expect_err(name).to_string();
+                for n in *names {
+                    assert!(e.contains(n), "{name}: the error does not name {n}: {e}");
+                }
+            }
+        }
+    }
+    assert_eq!(loaded, 7);
+    assert_eq!(variants.len(), loaded + bad.len());
+}
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}

@@ -64,7 +64,8 @@ impl Dataset {
         let t = &db.tables;
         let mut scene_samples = Vec::with_capacity(t.scene.len());
         for sc in &t.scene {
-            let mut rows = Vec::with_capacity(sc.nbr_samples);
+            // `nbr_samples` is read from the file: a hint, bounded by the table it counts.
+            let mut rows = Vec::with_capacity(sc.nbr_samples.min(t.sample.len()));
             let mut tok = sc.first_sample_token.as_str();
             while !tok.is_empty() {
                 let i = db.index.sample[tok];

@@ -1,9 +1,44 @@
 //! Serde types for every TruckScenes table (FORMATS.md section 1). Field names follow the
 //! files exactly; unknown extra fields in a record are tolerated on read (future versions),
 //! never produced on write.
+//!
+//! The reader accepts what the official devkit loads. The devkit type-checks nothing, so a
+//! field this project never interprets (descriptions, `visibility.level`, `log_token`,
+//! `fileformat`, image sizes, camera intrinsics, `nbr_*` counts, `category.index`) is read
+//! leniently through [`lenient`]: it may be absent or of any JSON type. Fields the project
+//! uses (tokens, timestamps, poses, boxes, names, channels) keep their strict types, and their
+//! references are checked on open.
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+/// Readers for fields the project carries but does not interpret (see the module doc).
+pub mod lenient {
+    use serde::Deserialize;
+    use serde::de::{DeserializeOwned, Deserializer};
+    use serde_json::Value;
+
+    /// Any JSON value as text: a string as itself, `null` as the empty string, anything else
+    /// as its compact JSON (`1` -> `"1"`, `0.4` -> `"0.4"`). Strings, the only type the
+    /// project writes, round-trip unchanged.
+    pub fn text<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+        Ok(match Value::deserialize(d)? {
+            Value::String(s) => s,
+            Value::Null => String::new(),
+            other => other.to_string(),
+        })
+    }
+
+    /// The value when it has the expected type, else `T::default()`: only for fields nothing
+    /// reads (at most a capacity hint), so a foreign type cannot change a result.
+    pub fn or_default<'de, D, T>(d: D) -> Result<T, D::Error>
+    where
+        D: Deserializer<'de>,
+        T: DeserializeOwned + Default,
+    {
+        Ok(T::deserialize(Value::deserialize(d)?).unwrap_or_default())
+    }
+}
 
 /// `scene.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -11,10 +46,12 @@ pub struct Scene {
     pub token: String,
     pub name: String,
     /// `;`-joined tags, e.g. `weather.clear;area.highway`.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "lenient::text")]
     pub description: String,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "lenient::text")]
     pub log_token: String,
+    /// Only a capacity hint here (the `next` links decide the samples).
+    #[serde(default, deserialize_with = "lenient::or_default")]
     pub nbr_samples: usize,
     pub first_sample_token: String,
     pub last_sample_token: String,
@@ -41,10 +78,11 @@ pub struct SampleData {
     pub calibrated_sensor_token: String,
     /// Relative to the dataset root.
     pub filename: String,
+    #[serde(default, deserialize_with = "lenient::text")]
     pub fileformat: String,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "lenient::or_default")]
     pub width: u32,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "lenient::or_default")]
     pub height: u32,
     pub timestamp: i64,
     pub is_key_frame: bool,
@@ -90,7 +128,7 @@ pub struct CalibratedSensor {
     /// w, x, y, z.
     pub rotation: [f64; 4],
     /// 3x3 for cameras, empty otherwise.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "lenient::or_default")]
     pub camera_intrinsic: Vec<Vec<f64>>,
 }
 
@@ -129,6 +167,7 @@ pub struct SampleAnnotation {
 pub struct Instance {
     pub token: String,
     pub category_token: String,
+    #[serde(default, deserialize_with = "lenient::or_default")]
     pub nbr_annotations: usize,
     pub first_annotation_token: String,
     pub last_annotation_token: String,
@@ -139,9 +178,13 @@ pub struct Instance {
 pub struct Category {
     pub token: String,
     pub name: String,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "lenient::text")]
     pub description: String,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "lenient::or_default"
+    )]
     pub index: Option<i64>,
 }
 
@@ -150,7 +193,7 @@ pub struct Category {
 pub struct Attribute {
     pub token: String,
     pub name: String,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "lenient::text")]
     pub description: String,
 }
 
@@ -158,9 +201,11 @@ pub struct Attribute {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Visibility {
     pub token: String,
-    /// e.g. `v0-40`, `v40-60`, `v60-80`, `v80-100`.
+    /// e.g. `v0-40`, `v40-60`, `v60-80`, `v80-100`; carried into frames as text, never
+    /// interpreted (datasets that the devkit loads also write it as a number).
+    #[serde(default, deserialize_with = "lenient::text")]
     pub level: String,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "lenient::text")]
     pub description: String,
 }
 
