@@ -20,8 +20,8 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
 
-/// Labels must agree on at least this fraction of the points of every frame (issue 4).
-const MIN_AGREEMENT: f64 = 0.995;
+// Labels must be equal on every point of every frame (issue 14: measured 100 % on all 36
+// frame/mode pairs of the committed sets, 2,331,582 labels; issue 4 had accepted 99.5 %).
 
 /// The committed fixture sets, or the sets under (or the one set at) the directory named by
 /// `HYPERDET_PATCHWORK_FIXTURES`, e.g. one made from frames of the synthetic world.
@@ -216,6 +216,7 @@ fn agreements(
                 .then_some(&f.intensity[..]);
             let ours = pw.estimate(&f.xyz, intensity).unwrap();
             let theirs = reference_labels(&set.dir, e, mode);
+            assert_eq!(ours.labels.len(), theirs.len(), "one label per point");
             let differ = ours
                 .labels
                 .iter()
@@ -238,11 +239,11 @@ fn agreements(
 
 fn check(results: &[(String, f64, usize)]) {
     for (name, agree, differ) in results {
-        assert!(
-            *agree >= MIN_AGREEMENT,
-            "{name}: labels agree on {:.3} % of the points ({differ} differ), below {:.1} %",
-            100.0 * agree,
-            100.0 * MIN_AGREEMENT
+        assert_eq!(
+            *differ,
+            0,
+            "{name}: labels agree on {:.4} % of the points, not on all of them",
+            100.0 * agree
         );
     }
 }
