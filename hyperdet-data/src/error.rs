@@ -51,6 +51,8 @@ pub enum DatasetError {
     Pcd(#[from] PcdError),
     #[error("{path}: {reason}")]
     Splits { path: PathBuf, reason: String },
+    #[error("{path}: {reason}")]
+    PointFile { path: PathBuf, reason: String },
 }
 
 impl DatasetError {

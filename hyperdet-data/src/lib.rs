@@ -18,6 +18,7 @@ pub mod geometry;
 pub mod ground;
 pub mod mapped;
 pub mod metrics;
+pub mod omnihd;
 pub mod pcd;
 pub mod refine;
 pub mod stats;

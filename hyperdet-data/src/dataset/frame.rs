@@ -4,7 +4,7 @@ use super::{Dataset, EgoMotionSeries};
 use crate::error::DatasetError;
 use crate::geometry::{Box3, Pose, pose_from, quat_wxyz, yaw_of};
 use crate::pcd::{LidarCloud, NonFinite, PcdError, RadarCloud};
-use crate::truckscenes::{REFERENCE_CHANNEL, categories::category_to_detection_name};
+use crate::truckscenes::REFERENCE_CHANNEL;
 use nalgebra::{Vector2, Vector3};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -62,6 +62,8 @@ pub struct SweepMeta {
     pub ego_from_sensor: Pose,
     /// Points dropped as non-finite under [`NonFinite::Drop`].
     pub dropped_non_finite: usize,
+    /// Points dropped because the sensor flagged them invalid (OmniHD `valid_flag == 0`).
+    pub dropped_invalid: usize,
 }
 
 impl SweepMeta {
@@ -154,12 +156,13 @@ impl Dataset {
         let sample = &db.tables.sample[srow];
         let scene = db.scene(&sample.scene_token).expect("checked reference");
         let kf = &self.keyframe_data[srow];
-        let ref_sd =
-            *kf.get(&opts.reference_channel)
-                .ok_or_else(|| DatasetError::MissingChannel {
-                    sample: sample_token.into(),
-                    channel: opts.reference_channel.clone(),
-                })?;
+        let reference_channel = self.reference_channel(opts);
+        let ref_sd = *kf
+            .get(reference_channel)
+            .ok_or_else(|| DatasetError::MissingChannel {
+                sample: sample_token.into(),
+                channel: reference_channel.into(),
+            })?;
         let ref_rec = &db.tables.sample_data[ref_sd];
         let ref_pose = db
             .ego_pose(&ref_rec.ego_pose_token)
@@ -228,11 +231,11 @@ impl Dataset {
             .map(|&row| {
                 let meta = self.sweep_meta(row);
                 let path = self.data_path(row)?;
-                let (cloud, dropped) = RadarCloud::read(&path, opts.non_finite)
-                    .map_err(|e| self.missing_or(row, &path, e))?;
+                let (cloud, dropped, invalid) = self.read_radar(row, &path, opts.non_finite)?;
                 Ok(RadarSweep {
                     meta: SweepMeta {
                         dropped_non_finite: dropped,
+                        dropped_invalid: invalid,
                         ..meta
                     },
                     cloud,
@@ -244,8 +247,7 @@ impl Dataset {
             .map(|&row| {
                 let meta = self.sweep_meta(row);
                 let path = self.data_path(row)?;
-                let (cloud, dropped) = LidarCloud::read(&path, opts.non_finite)
-                    .map_err(|e| self.missing_or(row, &path, e))?;
+                let (cloud, dropped) = self.read_lidar(row, &path, opts.non_finite)?;
                 Ok(LidarSweep {
                     meta: SweepMeta {
                         dropped_non_finite: dropped,
@@ -271,14 +273,18 @@ impl Dataset {
                 let q = quat_wxyz(a.rotation);
                 let mut b = Box3::new(a.translation, a.size, yaw_of(&q));
                 b.velocity = Vector2::new(velocity_global[0], velocity_global[1]);
-                let mut box_ego = b.transformed(&ego_from_global);
+                let mut box_ego = match self.omnihd_box_ego(ai) {
+                    // OmniHD boxes are annotated in this ego frame: kept as read.
+                    Some(o) => *o,
+                    None => b.transformed(&ego_from_global),
+                };
                 // The velocity keeps its vertical component through the rotation.
                 let v = ego_from_global.rotation * Vector3::from(velocity_global);
                 box_ego.velocity = Vector2::new(v.x, v.y);
                 Annotation {
                     token: a.token.clone(),
                     instance_token: a.instance_token.clone(),
-                    class: category_to_detection_name(&category),
+                    class: self.category_class(&category),
                     category,
                     attributes: a
                         .attribute_tokens
@@ -346,6 +352,7 @@ impl Dataset {
             global_from_ego: pose_from(pose.translation, pose.rotation),
             ego_from_sensor: pose_from(cs.translation, cs.rotation),
             dropped_non_finite: 0,
+            dropped_invalid: 0,
         }
     }
 
@@ -370,7 +377,12 @@ impl Dataset {
         Ok(self.root().join(rel))
     }
 
-    fn missing_or(&self, row: usize, path: &std::path::Path, e: PcdError) -> DatasetError {
+    pub(super) fn missing_or(
+        &self,
+        row: usize,
+        path: &std::path::Path,
+        e: PcdError,
+    ) -> DatasetError {
         match e {
             PcdError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
                 DatasetError::MissingFile {

@@ -2,15 +2,20 @@
 //! [`Frame`] per keyframe (radar sweeps of the window, keyframe LiDAR, poses, ego motion,
 //! annotations in the keyframe ego frame of `LIDAR_LEFT`).
 //!
+//! An OmniHD-Scenes root opens the same way (detected by its tables) and yields the same
+//! frames ([`omnihd`]).
+//!
 //! Opening reads the tables only; point files are read when a frame is built, and frames build
 //! in parallel ([`Dataset::frames`]).
 
 pub mod ego_motion;
 mod frame;
+pub mod omnihd;
 pub mod splits;
 
 pub use ego_motion::{EgoMotionSeries, EgoMotionState};
 pub use frame::{Annotation, Frame, FrameOptions, LidarSweep, RadarSweep, SweepMeta};
+pub use omnihd::DatasetFormat;
 pub use splits::{Splits, official_splits, read_splits, write_splits};
 
 use crate::error::DatasetError;
@@ -32,17 +37,19 @@ pub struct Dataset {
     sd_sensor: Vec<usize>,
     chassis: EgoMotionSeries,
     splits: Splits,
+    /// The OmniHD tables behind the view, for a dataset read from that format.
+    omnihd: Option<std::sync::Arc<omnihd::OmniHdSide>>,
 }
 
 impl Dataset {
     /// Opens `root`, auto-detecting the version directory.
     pub fn open(root: &Path) -> Result<Self, DatasetError> {
-        Self::from_db(TruckScenesDb::open(root)?)
+        Self::open_with(root, None, OpenOptions::default())
     }
 
     /// Opens `root/version`.
     pub fn open_version(root: &Path, version: &str) -> Result<Self, DatasetError> {
-        Self::from_db(TruckScenesDb::open_version(root, version)?)
+        Self::open_with(root, Some(version), OpenOptions::default())
     }
 
     /// Opens `root` (`version`, or the auto-detected one when `None`), reading only the tables
@@ -56,6 +63,9 @@ impl Dataset {
             Some(v) => v.to_string(),
             None => crate::truckscenes::detect_version(root)?,
         };
+        if Self::is_omnihd(root, &version) {
+            return Self::open_omnihd(root, Some(&version), opts);
+        }
         Self::from_db(TruckScenesDb::open_version_with(root, &version, opts)?)
     }
 
@@ -125,6 +135,7 @@ impl Dataset {
             sd_sensor,
             chassis,
             splits,
+            omnihd: None,
         })
     }
 
@@ -143,7 +154,8 @@ impl Dataset {
         &self.db.version
     }
 
-    /// The known splits: the official TruckScenes ones plus the dataset's own `splits.json`.
+    /// The known splits: the official TruckScenes ones (OmniHD: its `scene_split.json`) plus
+    /// the dataset's own `splits.json`.
     pub fn splits(&self) -> &Splits {
         &self.splits
     }
