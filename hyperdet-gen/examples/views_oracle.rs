@@ -112,7 +112,7 @@ fn main() {
                     for ((c, boxes), p) in frames.iter().zip(&preds) {
                         let rec = recover(p, c, &vc, &rc).unwrap();
                         generated += rec.stats.generated;
-                        fq.push(frame_quality(&rec.cloud, c, boxes, &q).unwrap());
+                        fq.push(frame_quality(&rec.cloud, c, boxes, &vc, &q).unwrap());
                     }
                     let s = summarize(&fq, q.tau);
                     let g = s.generated;

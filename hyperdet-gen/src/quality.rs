@@ -6,7 +6,10 @@
 //! - foreground of a cloud = its points inside at least one of the keyframe's annotated boxes
 //!   (boundary included; [`BoxIndex`] over [`Box3::contains`], the project's one point-in-box
 //!   test), with the boxes grown by [`QualityConfig::box_margin`] (keep it equal to the target
-//!   building's `box_margin`, default 0, so the target's pseudo points all count);
+//!   building's `box_margin`, default 0, so the target's pseudo points all count), and, with
+//!   [`QualityConfig::within_extent`] (default), inside the views' extent: the generator
+//!   cannot place points beyond it, and target foreground out there (TruckScenes' boxes reach
+//!   far past 50 m) would only measure the extent, not the generation;
 //! - prediction `P` = foreground of `P^` (measured and generated points);
 //! - target `G` = foreground of `P_tar` under [`QualityConfig::target`] (default measured and
 //!   pseudo points, the paper's final target);
@@ -20,7 +23,7 @@
 //!   empty prediction against a non-empty target has none: counted), precision, recall and F
 //!   over every compared keyframe (an empty prediction scores 0).
 
-use crate::views::TargetSetting;
+use crate::views::{TargetSetting, ViewConfig};
 use hyperdet_data::box_index::BoxIndex;
 use hyperdet_data::cloud::{HyperCloud, Origin};
 use hyperdet_data::geometry::Box3;
@@ -39,6 +42,8 @@ pub struct QualityConfig {
     /// Which points of `P_tar` are the target. Keep the default (the paper's final target) to
     /// compare rows trained under different target settings against the same reference.
     pub target: TargetSetting,
+    /// Count only points inside the views' extent ([`ViewConfig`]) as foreground.
+    pub within_extent: bool,
 }
 
 impl Default for QualityConfig {
@@ -47,6 +52,7 @@ impl Default for QualityConfig {
             tau: 0.5,
             box_margin: 0.0,
             target: TargetSetting::FgPlusRadar,
+            within_extent: true,
         }
     }
 }
@@ -56,6 +62,8 @@ impl Default for QualityConfig {
 pub enum QualityError {
     #[error("quality config: {key}: {reason}")]
     Config { key: &'static str, reason: String },
+    #[error(transparent)]
+    Views(#[from] crate::views::ViewError),
     #[error("{cloud} cloud: {source}")]
     Metrics {
         cloud: &'static str,
@@ -86,16 +94,22 @@ impl QualityConfig {
     }
 }
 
-/// The points of `cloud` whose origin `select` accepts and that lie inside a box of `boxes`.
+/// The points of `cloud` whose origin `select` accepts, that lie inside a box of `boxes` and,
+/// when `extent` is given, inside that view extent.
 pub fn foreground(
     cloud: &HyperCloud,
     boxes: &BoxIndex,
+    extent: Option<&ViewConfig>,
     select: impl Fn(Origin) -> bool,
 ) -> Vec<[f32; 3]> {
     cloud
         .points
         .iter()
-        .filter(|p| select(p.origin) && boxes.any_contains(p.xyz.map(f64::from)))
+        .filter(|p| {
+            select(p.origin)
+                && extent.is_none_or(|e| e.cell(p.xyz).is_some())
+                && boxes.any_contains(p.xyz.map(f64::from))
+        })
         .map(|p| p.xyz)
         .collect()
 }
@@ -119,14 +133,18 @@ pub struct FrameQuality {
 
 /// Table 3 metrics of one keyframe: `hyper` is `P^` (from recovery), `target` the keyframe's
 /// `P_tar` (refine cache), `boxes` its annotated boxes in the ego frame (those the target was
-/// built from: the annotations with a class, without the excluded categories).
+/// built from: the annotations with a class, without the excluded categories), `views` the
+/// extent the generator worked in.
 pub fn frame_quality(
     hyper: &HyperCloud,
     target: &HyperCloud,
     boxes: &[Box3],
+    views: &ViewConfig,
     cfg: &QualityConfig,
 ) -> Result<FrameQuality, QualityError> {
     cfg.check()?;
+    views.check()?;
+    let extent = cfg.within_extent.then_some(views);
     let boxes = BoxIndex::new(
         boxes
             .iter()
@@ -137,16 +155,12 @@ pub fn frame_quality(
             })
             .collect(),
     );
-    let g = foreground(target, &boxes, |o| cfg.target.includes(o));
-    let p = foreground(hyper, &boxes, |o| {
+    let g = foreground(target, &boxes, extent, |o| cfg.target.includes(o));
+    let p = foreground(hyper, &boxes, extent, |o| {
         matches!(o, Origin::Measured | Origin::Generated)
     });
-    let c = foreground(target, &boxes, |o| o == Origin::Measured);
-    let generated_points = hyper
-        .points
-        .iter()
-        .filter(|q| q.origin == Origin::Generated && boxes.any_contains(q.xyz.map(f64::from)))
-        .count();
+    let c = foreground(target, &boxes, extent, |o| o == Origin::Measured);
+    let generated_points = foreground(hyper, &boxes, extent, |o| o == Origin::Generated).len();
     let err = |cloud| move |source| QualityError::Metrics { cloud, source };
     Ok(FrameQuality {
         target_points: g.len(),
@@ -238,6 +252,16 @@ mod tests {
         }
     }
 
+    /// [`frame_quality`] in the default views.
+    fn fq(
+        h: &HyperCloud,
+        t: &HyperCloud,
+        b: &[Box3],
+        cfg: &QualityConfig,
+    ) -> Result<FrameQuality, QualityError> {
+        frame_quality(h, t, b, &ViewConfig::default(), cfg)
+    }
+
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-6
     }
@@ -270,7 +294,7 @@ mod tests {
     fn hand_computed_frame() {
         let cfg = QualityConfig::default();
         assert_eq!(cfg.tau, 0.5);
-        let q = frame_quality(&hyper(), &target(), &boxes(), &cfg).unwrap();
+        let q = fq(&hyper(), &target(), &boxes(), &cfg).unwrap();
         // G = {(10,0,1), (11,0,1), (9,0,1)}, P = {(10,0,1), (11,0,1), (9,0,1.5)}.
         assert_eq!(
             (
@@ -298,9 +322,7 @@ mod tests {
             tau: 0.4,
             ..Default::default()
         };
-        let m = frame_quality(&hyper(), &target(), &boxes(), &tight)
-            .unwrap()
-            .generated;
+        let m = fq(&hyper(), &target(), &boxes(), &tight).unwrap().generated;
         assert!(close(m.precision, 2.0 / 3.0) && close(m.recall, 2.0 / 3.0));
         assert!(close(m.f_score, 2.0 / 3.0));
         // LiDAR foreground only as the reference: G = {(11,0,1), (9,0,1)}.
@@ -308,7 +330,7 @@ mod tests {
             target: crate::views::TargetSetting::LidarFgOnly,
             ..Default::default()
         };
-        let q = frame_quality(&hyper(), &target(), &boxes(), &lidar).unwrap();
+        let q = fq(&hyper(), &target(), &boxes(), &lidar).unwrap();
         assert_eq!(q.target_points, 2);
         // d(g, P) = 0, 0.5; d(p, G) = 1, 0, 0.5: CD = 0.25 + 0.5.
         assert!(close(q.generated.chamfer.unwrap(), 0.75));
@@ -324,14 +346,14 @@ mod tests {
             box_margin: 0.5,
             ..Default::default()
         };
-        let q0 = frame_quality(&hyper(), &t, &boxes(), &QualityConfig::default()).unwrap();
-        let q1 = frame_quality(&hyper(), &t, &boxes(), &grown).unwrap();
+        let q0 = fq(&hyper(), &t, &boxes(), &QualityConfig::default()).unwrap();
+        let q1 = fq(&hyper(), &t, &boxes(), &grown).unwrap();
         assert_eq!((q0.target_points, q1.target_points), (3, 4));
         // Three frames: the hand one, one without boxes (no target: left out), and one whose
         // prediction has no foreground (CD/HD undefined, F = 0).
-        let f1 = frame_quality(&hyper(), &target(), &boxes(), &QualityConfig::default()).unwrap();
-        let f2 = frame_quality(&hyper(), &target(), &[], &QualityConfig::default()).unwrap();
-        let f3 = frame_quality(
+        let f1 = fq(&hyper(), &target(), &boxes(), &QualityConfig::default()).unwrap();
+        let f2 = fq(&hyper(), &target(), &[], &QualityConfig::default()).unwrap();
+        let f3 = fq(
             &cloud(vec![pt([30.0, 0.0, 0.0], Origin::Measured)]),
             &cloud(vec![pt([10.0, 0.0, 1.0], Origin::Pseudo)]),
             &boxes(),
@@ -355,6 +377,30 @@ mod tests {
             (none.frames, none.generated.chamfer, none.generated.f_score),
             (0, None, 0.0)
         );
+    }
+
+    #[test]
+    fn foreground_beyond_the_extent_is_left_out() {
+        // A second box at x = 70 m, beyond the views' 50 m, with a pseudo point in it.
+        let mut b = boxes();
+        b.push(Box3::new([70.0, 0.0, 1.0], [2.0, 4.0, 2.0], 0.0));
+        let mut t = target();
+        t.points.push(pt([70.0, 0.0, 1.0], Origin::Pseudo));
+        let inside = fq(&hyper(), &t, &b, &QualityConfig::default()).unwrap();
+        assert_eq!(inside.target_points, 3);
+        assert!(close(inside.generated.chamfer.unwrap(), 1.0 / 3.0));
+        let all = QualityConfig {
+            within_extent: false,
+            ..Default::default()
+        };
+        let q = fq(&hyper(), &t, &b, &all).unwrap();
+        assert_eq!(q.target_points, 4);
+        // The far point is 59 m from the prediction: HD and CD see it.
+        assert!(close(q.generated.hausdorff.unwrap(), 59.0));
+        assert!(close(
+            q.generated.chamfer.unwrap(),
+            (0.5 + 59.0) / 4.0 + 0.5 / 3.0
+        ));
     }
 
     #[test]
@@ -383,7 +429,7 @@ mod tests {
         // either (the containment test is false for NaN), so the metrics see finite sets.
         let mut h = hyper();
         h.points.push(pt([f32::NAN, 0.0, 1.0], Origin::Generated));
-        assert!(frame_quality(&h, &target(), &boxes(), &d()).is_ok());
+        assert!(fq(&h, &target(), &boxes(), &d()).is_ok());
         assert!(toml::from_str::<QualityConfig>("tua = 0.5").is_err());
     }
 }
