@@ -1,6 +1,7 @@
-//! Foreground generation quality, the metrics of the paper's Table 3 (Sec. 4.1 protocol (2),
-//! Sec. 4.3; ALGORITHMS.md section 8): the generated foreground against the LiDAR-guided
-//! pseudo-radar target foreground, per keyframe, then averaged over keyframes.
+//! Foreground generation quality, the metrics of the paper's Table 3, left (Sec. 4.1 protocol
+//! (2), Sec. 4.2, Sec. 4.3 "Enhancement Target, Resolution"; ALGORITHMS.md section 8): the
+//! generated foreground against the LiDAR-guided pseudo-radar target foreground, per keyframe,
+//! then averaged over keyframes.
 //!
 //! Convention (state it next to every number):
 //! - foreground of a cloud = its points inside at least one of the keyframe's annotated boxes

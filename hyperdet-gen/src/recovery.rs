@@ -19,10 +19,10 @@
 //!   project's [`PointIndex`], one parallel batch query); the sweep names the source radar.
 //!   Origin [`Origin::Generated`]. A keyframe without any measured return has no attributes to
 //!   inherit: its recovered points are dropped and counted ([`RecoveryStats::without_source`]).
-//! - **Filling** ([`Filling`], an ablation: the paper found it harmful, Sec. 4.4). Our reading
-//!   of "filling": densify the recovered cells, either by closing each recovered BEV column's
-//!   vertical gaps ([`Filling::ZRun`]) or by adding jittered points inside each voxel
-//!   ([`Filling::Jitter`]).
+//! - **Filling** ([`Filling`], an ablation: the paper found it harmful, Sec. 4.3 and Table 3
+//!   right). Our reading of "filling": densify the recovered cells, either by closing each
+//!   recovered BEV column's vertical gaps ([`Filling::ZRun`]) or by adding jittered points
+//!   inside each voxel ([`Filling::Jitter`]).
 //!
 //! Bad input (a NaN prediction, a non-finite refined return, a buffer of the wrong length) is
 //! an error naming what is wrong, never a panic.
@@ -53,7 +53,7 @@ pub enum FusionRule {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Filling {
-    /// Direct extraction: one point per fused voxel (the paper's best, Sec. 4.4).
+    /// Direct extraction: one point per fused voxel (the paper's best, Sec. 4.3).
     #[default]
     None,
     /// Each recovered BEV column is filled from its lowest to its highest voxel, where the
@@ -76,7 +76,7 @@ pub struct RecoveryConfig {
     /// Skip BEV cells already explained by a measured return (off: the paper extracts
     /// directly, Sec. 4.3).
     pub skip_explained: bool,
-    /// Default: none (the paper found filling harmful, Sec. 4.4).
+    /// Default: none (the paper found filling harmful, Sec. 4.3).
     pub filling: Filling,
     /// Extra points per voxel for [`Filling::Jitter`].
     pub jitter_points: usize,
