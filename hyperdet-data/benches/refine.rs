@@ -1,4 +1,4 @@
-//! Cross-sensor validation and the pipeline's ground removal (`targets::lidar_nonground`, one
+//! Cross-sensor validation and the pipeline's ground removal (`pseudo_radar::lidar_nonground`, one
 //! Patchwork++ per LiDAR channel) on the keyframes of a synthetic world, one thread, medians
 //! over keyframes of per-keyframe medians; then Patchwork++ alone on each channel's cloud of
 //! the first keyframe, for comparison with the pipeline figure. Run:
@@ -8,7 +8,7 @@
 //! prints its on-CPU time (for `perf record`).
 
 use hyperdet_data::ground::{Patchwork, PatchworkParams};
-use hyperdet_data::refine::targets::lidar_nonground;
+use hyperdet_data::refine::pseudo_radar::lidar_nonground;
 use hyperdet_data::refine::{
     RefineConfig, SensorVelocitySource, TargetConfig, accumulate, validate,
 };

@@ -8,7 +8,7 @@
 use hyperdet_data::box_index::BoxIndex;
 use hyperdet_data::metrics::PointIndex;
 use hyperdet_data::refine::compensate::static_residuals;
-use hyperdet_data::refine::targets::lidar_nonground;
+use hyperdet_data::refine::pseudo_radar::lidar_nonground;
 use hyperdet_data::refine::{
     ChannelFov, RefineConfig, SensorVelocitySource, TargetConfig, accumulate, validate,
 };

@@ -103,14 +103,6 @@ impl HyperCloud {
         self.sweeps[self.points[i].sweep as usize].channel
     }
 
-    /// Per-point detector features `[x, y, z, rcs, v_d, dt]` (ALGORITHMS.md section 7).
-    pub fn features(&self) -> Vec<[f32; 6]> {
-        self.points
-            .iter()
-            .map(|p| [p.xyz[0], p.xyz[1], p.xyz[2], p.rcs, p.v_d, p.dt])
-            .collect()
-    }
-
     /// A copy keeping the points where `keep` is true (sweeps and channels unchanged).
     pub fn filtered(&self, keep: &[bool]) -> Self {
         Self {

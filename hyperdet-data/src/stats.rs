@@ -22,12 +22,13 @@ use crate::dataset::Dataset;
 use crate::error::DatasetError;
 use crate::geometry::{Box3, pose_from, quat_wxyz, yaw_of};
 use crate::pcd::{LidarCloud, NonFinite, RadarCloud};
-use crate::truckscenes::REFERENCE_CHANNEL;
 use crate::truckscenes::categories::category_to_detection_name;
+use crate::truckscenes::{REFERENCE_CHANNEL, SampleData, TruckScenesDb};
 use nalgebra::Point3;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::PathBuf;
 
 /// Width of a range-histogram bin, metres.
 pub const RANGE_BIN_M: f64 = 5.0;
@@ -259,11 +260,25 @@ struct KeyAcc {
     per_box: Vec<(f64, Option<&'static str>, usize, bool)>,
 }
 
-/// Computes the statistics of `ds`.
-pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, DatasetError> {
-    let db = ds.db();
-    let t = &db.tables;
-    // Scenes in scope.
+impl KeyAcc {
+    fn merge(&mut self, a: KeyAcc) {
+        self.radar_total += a.radar_total;
+        self.radar_inside += a.radar_inside;
+        self.lidar_total += a.lidar_total;
+        self.lidar_inside += a.lidar_inside;
+        self.lidar_under_50 += a.lidar_under_50;
+        self.boxes += a.boxes;
+        self.per_box.extend(a.per_box);
+    }
+}
+
+fn ratio(a: u64, b: u64) -> f64 {
+    if b == 0 { 0.0 } else { a as f64 / b as f64 }
+}
+
+/// The scenes in scope (rows of the scene table): the split's, at most `max_scenes`.
+fn scenes_in_scope(ds: &Dataset, opts: &StatsOptions) -> Result<Vec<usize>, DatasetError> {
+    let t = &ds.db().tables;
     let mut scene_rows: Vec<usize> = match &opts.split {
         Some(split) => {
             let names: HashSet<&str> = ds
@@ -285,98 +300,130 @@ pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, Datase
     if let Some(m) = opts.max_scenes {
         scene_rows.truncate(m);
     }
-    let scenes: HashSet<&str> = scene_rows
-        .iter()
-        .map(|&i| t.scene[i].token.as_str())
-        .collect();
-    let sample_in_scope = |sample_token: &str| {
-        db.sample(sample_token)
-            .is_some_and(|s| scenes.contains(s.scene_token.as_str()))
-    };
-    // Channel and modality of every sample_data.
-    let sensor_of = |sd: &crate::truckscenes::SampleData| -> (&str, &str) {
-        let cs = db
+    Ok(scene_rows)
+}
+
+/// The dataset restricted to the scenes in scope, and how to read its readings.
+struct Scope<'a> {
+    ds: &'a Dataset,
+    db: &'a TruckScenesDb,
+    /// Tokens of the scenes in scope.
+    scenes: HashSet<&'a str>,
+}
+
+impl<'a> Scope<'a> {
+    fn sample_in_scope(&self, sample_token: &str) -> bool {
+        self.db
+            .sample(sample_token)
+            .is_some_and(|s| self.scenes.contains(s.scene_token.as_str()))
+    }
+
+    /// Channel and modality of a sample_data.
+    fn sensor_of(&self, sd: &SampleData) -> (&'a str, &'a str) {
+        let cs = self
+            .db
             .calibrated_sensor(&sd.calibrated_sensor_token)
             .expect("checked reference");
-        let s = db.sensor(&cs.sensor_token).expect("checked reference");
+        let s = self.db.sensor(&cs.sensor_token).expect("checked reference");
         (s.channel.as_str(), s.modality.as_str())
-    };
-    let radar_rows: Vec<usize> = (0..t.sample_data.len())
-        .filter(|&i| {
-            sensor_of(&t.sample_data[i]).1 == "radar"
-                && sample_in_scope(&t.sample_data[i].sample_token)
-        })
-        .collect();
-    let radar_channels: HashSet<&str> = t
-        .sensor
-        .iter()
-        .filter(|s| s.modality == "radar")
-        .map(|s| s.channel.as_str())
-        .collect();
+    }
 
-    // All radar sweeps: counts per channel and ranges.
-    let path_of = |i: usize| ds.root().join(&t.sample_data[i].filename);
-    let read_radar = |i: usize| -> Result<RadarCloud, DatasetError> {
-        let p = path_of(i);
+    /// The point file of sample_data row `i`, which must exist.
+    fn existing_path(&self, i: usize) -> Result<PathBuf, DatasetError> {
+        let sd = &self.db.tables.sample_data[i];
+        let p = self.ds.root().join(&sd.filename);
         if !p.exists() {
             return Err(DatasetError::MissingFile {
-                token: t.sample_data[i].token.clone(),
+                token: sd.token.clone(),
                 path: p,
             });
         }
-        Ok(RadarCloud::read(&p, NonFinite::Drop)?.0)
-    };
-    // Ranges go into 0.1 m bins (exact shares at 50/100/150 m, median to 0.1 m) so that memory
-    // does not grow with the dataset.
-    const FINE: f64 = 0.1;
-    let nfine = 4000usize;
-    // Folded per thread: one histogram per worker, not per sweep.
-    type Acc = (Vec<u64>, BTreeMap<String, (u64, u64)>, f64);
-    let empty = || -> Acc { (vec![0u64; nfine], BTreeMap::new(), 0.0) };
-    let (fine, per_channel, range_max) = radar_rows
-        .par_iter()
-        .try_fold(empty, |mut acc: Acc, &i| -> Result<Acc, DatasetError> {
-            let c = read_radar(i)?;
-            for p in &c.points {
-                let r = (p.xyz[0].powi(2) + p.xyz[1].powi(2) + p.xyz[2].powi(2)).sqrt();
-                acc.0[((r as f64 / FINE) as usize).min(nfine - 1)] += 1;
-                acc.2 = acc.2.max(r as f64);
-            }
-            let e = acc
-                .1
-                .entry(sensor_of(&t.sample_data[i]).0.to_string())
-                .or_default();
-            e.0 += 1;
-            e.1 += c.points.len() as u64;
-            Ok(acc)
+        Ok(p)
+    }
+
+    fn read_radar(&self, i: usize) -> Result<RadarCloud, DatasetError> {
+        Ok(RadarCloud::read(&self.existing_path(i)?, NonFinite::Drop)?.0)
+    }
+}
+
+/// Ranges go into 0.1 m bins (exact shares at 50/100/150 m, median to 0.1 m) so that memory
+/// does not grow with the dataset.
+const FINE: f64 = 0.1;
+const NFINE: usize = 4000;
+
+/// The ranges of every return of some radar sweeps, and the sweeps and returns per channel.
+struct SweepRanges {
+    /// Returns per [`FINE`] range bin.
+    fine: Vec<u64>,
+    /// Channel -> (sweeps, returns).
+    per_channel: BTreeMap<String, (u64, u64)>,
+    range_max: f64,
+}
+
+impl SweepRanges {
+    /// Reads the sweeps of `radar_rows` in parallel, folded per thread: one histogram per
+    /// worker, not per sweep.
+    fn of(scope: &Scope, radar_rows: &[usize]) -> Result<Self, DatasetError> {
+        let t = &scope.db.tables;
+        type Acc = (Vec<u64>, BTreeMap<String, (u64, u64)>, f64);
+        let empty = || -> Acc { (vec![0u64; NFINE], BTreeMap::new(), 0.0) };
+        let (fine, per_channel, range_max) = radar_rows
+            .par_iter()
+            .try_fold(empty, |mut acc: Acc, &i| -> Result<Acc, DatasetError> {
+                let c = scope.read_radar(i)?;
+                for p in &c.points {
+                    let r = (p.xyz[0].powi(2) + p.xyz[1].powi(2) + p.xyz[2].powi(2)).sqrt();
+                    acc.0[((r as f64 / FINE) as usize).min(NFINE - 1)] += 1;
+                    acc.2 = acc.2.max(r as f64);
+                }
+                let e = acc
+                    .1
+                    .entry(scope.sensor_of(&t.sample_data[i]).0.to_string())
+                    .or_default();
+                e.0 += 1;
+                e.1 += c.points.len() as u64;
+                Ok(acc)
+            })
+            .try_reduce(empty, |mut a, b| {
+                for (x, y) in a.0.iter_mut().zip(b.0) {
+                    *x += y;
+                }
+                for (k, v) in b.1 {
+                    let e = a.1.entry(k).or_default();
+                    e.0 += v.0;
+                    e.1 += v.1;
+                }
+                a.2 = a.2.max(b.2);
+                Ok(a)
+            })?;
+        Ok(Self {
+            fine,
+            per_channel,
+            range_max,
         })
-        .try_reduce(empty, |mut a, b| {
-            for (x, y) in a.0.iter_mut().zip(b.0) {
-                *x += y;
-            }
-            for (k, v) in b.1 {
-                let e = a.1.entry(k).or_default();
-                e.0 += v.0;
-                e.1 += v.1;
-            }
-            a.2 = a.2.max(b.2);
-            Ok(a)
-        })?;
-    let radar_returns: u64 = per_channel.values().map(|v| v.1).sum();
-    let radar_sweeps = radar_rows.len();
-    let total_r: u64 = fine.iter().sum();
-    let share_under = |x: f64| {
+    }
+
+    fn total(&self) -> u64 {
+        self.fine.iter().sum()
+    }
+
+    /// Share of the returns closer than `x` metres.
+    fn share_under(&self, x: f64) -> f64 {
+        let total_r = self.total();
         let k = (x / FINE).round() as usize;
         if total_r == 0 {
             0.0
         } else {
-            fine[..k.min(nfine)].iter().sum::<u64>() as f64 / total_r as f64
+            self.fine[..k.min(NFINE)].iter().sum::<u64>() as f64 / total_r as f64
         }
-    };
-    let range_median = {
+    }
+
+    /// The median range, to a bin's centre.
+    fn median(&self) -> f64 {
+        let total_r = self.total();
         let mut acc = 0u64;
         let mut m = f64::NAN;
-        for (i, &n) in fine.iter().enumerate() {
+        for (i, &n) in self.fine.iter().enumerate() {
             acc += n;
             if total_r > 0 && 2 * acc >= total_r {
                 m = (i as f64 + 0.5) * FINE;
@@ -384,136 +431,105 @@ pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, Datase
             }
         }
         m
-    };
-    let per_bin = (RANGE_BIN_M / FINE).round() as usize;
-    let mut hist: Vec<u64> = fine.chunks(per_bin).map(|c| c.iter().sum()).collect();
-    while hist.len() > 1 && *hist.last().expect("non-empty") == 0 {
-        hist.pop();
     }
 
-    // Keyframes: boxes and the keyframe readings of every sensor.
-    let mut key_rows: HashMap<&str, Vec<usize>> = HashMap::new();
-    for (i, sd) in t.sample_data.iter().enumerate() {
-        if sd.is_key_frame && sample_in_scope(&sd.sample_token) {
-            key_rows
-                .entry(sd.sample_token.as_str())
-                .or_default()
-                .push(i);
+    /// Returns per [`RANGE_BIN_M`] bin, trailing empty bins dropped.
+    fn histogram(&self) -> Vec<u64> {
+        let per_bin = (RANGE_BIN_M / FINE).round() as usize;
+        let mut hist: Vec<u64> = self.fine.chunks(per_bin).map(|c| c.iter().sum()).collect();
+        while hist.len() > 1 && *hist.last().expect("non-empty") == 0 {
+            hist.pop();
+        }
+        hist
+    }
+}
+
+/// One keyframe: its boxes, the points of its keyframe readings (`rows`) inside them, and per
+/// box its distance, class and radar returns.
+fn keyframe(scope: &Scope, rows: &[usize], ann_rows: &[usize]) -> Result<KeyAcc, DatasetError> {
+    let db = scope.db;
+    let t = &db.tables;
+    let boxes: Vec<Box3> = ann_rows
+        .iter()
+        .map(|&a| {
+            let r = &t.sample_annotation[a];
+            Box3::new(r.translation, r.size, yaw_of(&quat_wxyz(r.rotation)))
+        })
+        .collect();
+    let index = BoxIndex::new(boxes.clone());
+    let mut acc = KeyAcc {
+        boxes: boxes.len(),
+        ..KeyAcc::default()
+    };
+    let mut radar_per_box = vec![0usize; boxes.len()];
+    let mut ref_xy: Option<[f64; 2]> = None;
+    for &r in rows {
+        let sd = &t.sample_data[r];
+        let (channel, modality) = scope.sensor_of(sd);
+        let pose = db.ego_pose(&sd.ego_pose_token).expect("checked reference");
+        let cs = db
+            .calibrated_sensor(&sd.calibrated_sensor_token)
+            .expect("checked reference");
+        let g = pose_from(pose.translation, pose.rotation) * pose_from(cs.translation, cs.rotation);
+        if channel == REFERENCE_CHANNEL {
+            ref_xy = Some([pose.translation[0], pose.translation[1]]);
+        }
+        let to_global = |p: &[f32; 3]| {
+            let q = g.transform_point(&Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+            [q.x, q.y, q.z]
+        };
+        match modality {
+            "radar" => {
+                let c = scope.read_radar(r)?;
+                let (per_box, inside) = index.count(c.points.iter().map(|p| to_global(&p.xyz)));
+                for (a, b) in radar_per_box.iter_mut().zip(per_box) {
+                    *a += b;
+                }
+                acc.radar_total += c.points.len() as u64;
+                acc.radar_inside += inside as u64;
+            }
+            "lidar" => {
+                let c = LidarCloud::read(&scope.existing_path(r)?, NonFinite::Drop)?.0;
+                let (_, inside) = index.count(c.xyz.iter().map(to_global));
+                acc.lidar_total += c.len() as u64;
+                acc.lidar_inside += inside as u64;
+                acc.lidar_under_50 += c
+                    .xyz
+                    .iter()
+                    .filter(|p| p[0] * p[0] + p[1] * p[1] + p[2] * p[2] < 2500.0)
+                    .count() as u64;
+            }
+            _ => {}
         }
     }
-    let mut anns: HashMap<&str, Vec<usize>> = HashMap::new();
-    for (i, a) in t.sample_annotation.iter().enumerate() {
-        anns.entry(a.sample_token.as_str()).or_default().push(i);
+    let origin = ref_xy.unwrap_or_else(|| {
+        // Without the reference channel: the closest ego pose of any keyframe reading.
+        rows.first()
+            .and_then(|&r| db.ego_pose(&t.sample_data[r].ego_pose_token))
+            .map_or([f64::NAN; 2], |p| [p.translation[0], p.translation[1]])
+    });
+    for (k, &a) in ann_rows.iter().enumerate() {
+        let r = &t.sample_annotation[a];
+        let inst = db.instance(&r.instance_token).expect("checked reference");
+        let cat = &db
+            .category(&inst.category_token)
+            .expect("checked reference")
+            .name;
+        let dist = (r.translation[0] - origin[0]).hypot(r.translation[1] - origin[1]);
+        acc.per_box.push((
+            dist,
+            category_to_detection_name(cat),
+            radar_per_box[k],
+            cat == "vehicle.ego_trailer",
+        ));
     }
-    let samples: Vec<usize> = (0..t.sample.len())
-        .filter(|&i| scenes.contains(t.sample[i].scene_token.as_str()))
-        .collect();
-    let accs: Vec<KeyAcc> = samples
-        .par_iter()
-        .map(|&si| {
-            let s = &t.sample[si];
-            let rows = key_rows.get(s.token.as_str()).cloned().unwrap_or_default();
-            let ann_rows = anns.get(s.token.as_str()).cloned().unwrap_or_default();
-            let boxes: Vec<Box3> = ann_rows
-                .iter()
-                .map(|&a| {
-                    let r = &t.sample_annotation[a];
-                    Box3::new(r.translation, r.size, yaw_of(&quat_wxyz(r.rotation)))
-                })
-                .collect();
-            let index = BoxIndex::new(boxes.clone());
-            let mut acc = KeyAcc {
-                boxes: boxes.len(),
-                ..KeyAcc::default()
-            };
-            let mut radar_per_box = vec![0usize; boxes.len()];
-            let mut ref_xy: Option<[f64; 2]> = None;
-            for &r in &rows {
-                let sd = &t.sample_data[r];
-                let (channel, modality) = sensor_of(sd);
-                let pose = db.ego_pose(&sd.ego_pose_token).expect("checked reference");
-                let cs = db
-                    .calibrated_sensor(&sd.calibrated_sensor_token)
-                    .expect("checked reference");
-                let g = pose_from(pose.translation, pose.rotation)
-                    * pose_from(cs.translation, cs.rotation);
-                if channel == REFERENCE_CHANNEL {
-                    ref_xy = Some([pose.translation[0], pose.translation[1]]);
-                }
-                let to_global = |p: &[f32; 3]| {
-                    let q = g.transform_point(&Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-                    [q.x, q.y, q.z]
-                };
-                match modality {
-                    "radar" => {
-                        let c = read_radar(r)?;
-                        let (per_box, inside) =
-                            index.count(c.points.iter().map(|p| to_global(&p.xyz)));
-                        for (a, b) in radar_per_box.iter_mut().zip(per_box) {
-                            *a += b;
-                        }
-                        acc.radar_total += c.points.len() as u64;
-                        acc.radar_inside += inside as u64;
-                    }
-                    "lidar" => {
-                        let p = path_of(r);
-                        if !p.exists() {
-                            return Err(DatasetError::MissingFile {
-                                token: sd.token.clone(),
-                                path: p,
-                            });
-                        }
-                        let c = LidarCloud::read(&p, NonFinite::Drop)?.0;
-                        let (_, inside) = index.count(c.xyz.iter().map(to_global));
-                        acc.lidar_total += c.len() as u64;
-                        acc.lidar_inside += inside as u64;
-                        acc.lidar_under_50 += c
-                            .xyz
-                            .iter()
-                            .filter(|p| p[0] * p[0] + p[1] * p[1] + p[2] * p[2] < 2500.0)
-                            .count() as u64;
-                    }
-                    _ => {}
-                }
-            }
-            let origin = ref_xy.unwrap_or_else(|| {
-                // Without the reference channel: the closest ego pose of any keyframe reading.
-                rows.first()
-                    .and_then(|&r| db.ego_pose(&t.sample_data[r].ego_pose_token))
-                    .map_or([f64::NAN; 2], |p| [p.translation[0], p.translation[1]])
-            });
-            for (k, &a) in ann_rows.iter().enumerate() {
-                let r = &t.sample_annotation[a];
-                let inst = db.instance(&r.instance_token).expect("checked reference");
-                let cat = &db
-                    .category(&inst.category_token)
-                    .expect("checked reference")
-                    .name;
-                let dist = (r.translation[0] - origin[0]).hypot(r.translation[1] - origin[1]);
-                acc.per_box.push((
-                    dist,
-                    category_to_detection_name(cat),
-                    radar_per_box[k],
-                    cat == "vehicle.ego_trailer",
-                ));
-            }
-            Ok(acc)
-        })
-        .collect::<Result<_, DatasetError>>()?;
+    Ok(acc)
+}
 
-    let mut k = KeyAcc::default();
-    for a in accs {
-        k.radar_total += a.radar_total;
-        k.radar_inside += a.radar_inside;
-        k.lidar_total += a.lidar_total;
-        k.lidar_inside += a.lidar_inside;
-        k.lidar_under_50 += a.lidar_under_50;
-        k.boxes += a.boxes;
-        k.per_box.extend(a.per_box);
-    }
-    let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+/// The share of boxes with at least one radar return, over all boxes and per range band.
+fn band_shares(per_box: &[(f64, Option<&'static str>, usize, bool)]) -> BandShares {
     let mut bands = [(0usize, 0usize); 4];
-    for &(d, _, n, _) in &k.per_box {
+    for &(d, _, n, _) in per_box {
         let b = if d < 50.0 {
             Some(1)
         } else if d < 100.0 {
@@ -531,16 +547,28 @@ pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, Datase
         }
     }
     let share = |b: (usize, usize)| ratio(b.1 as u64, b.0 as u64);
+    BandShares {
+        all: share(bands[0]),
+        r0_50: share(bands[1]),
+        r50_100: share(bands[2]),
+        r100_150: share(bands[3]),
+        boxes: [bands[0].0, bands[1].0, bands[2].0, bands[3].0],
+    }
+}
+
+/// Radar returns per box within 50 m, per reference class, plus the ego trailer and the other
+/// trailers on their own (the ego trailer is a `trailer` for the evaluation, but always near
+/// and seen by the rear radars).
+fn returns_per_box_within_50m(
+    per_box: &[(f64, Option<&'static str>, usize, bool)],
+) -> BTreeMap<String, ClassReturns> {
     let mut per_class: BTreeMap<String, ClassReturns> = BTreeMap::new();
-    // The reference classes, plus the ego trailer and the other trailers on their own (the ego
-    // trailer is a `trailer` for the evaluation, but always near and seen by the rear radars).
     for c in MEDIAN_CLASSES
         .iter()
         .copied()
         .chain(["trailer (ego)", "trailer (others)"])
     {
-        let mut v: Vec<usize> = k
-            .per_box
+        let mut v: Vec<usize> = per_box
             .iter()
             .filter(|(d, cl, _, ego)| {
                 *d < 50.0
@@ -569,6 +597,71 @@ pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, Datase
             },
         );
     }
+    per_class
+}
+
+/// Computes the statistics of `ds`.
+pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, DatasetError> {
+    let db = ds.db();
+    let t = &db.tables;
+    let scene_rows = scenes_in_scope(ds, opts)?;
+    let scope = Scope {
+        ds,
+        db,
+        scenes: scene_rows
+            .iter()
+            .map(|&i| t.scene[i].token.as_str())
+            .collect(),
+    };
+    let radar_rows: Vec<usize> = (0..t.sample_data.len())
+        .filter(|&i| {
+            scope.sensor_of(&t.sample_data[i]).1 == "radar"
+                && scope.sample_in_scope(&t.sample_data[i].sample_token)
+        })
+        .collect();
+    let radar_channels: HashSet<&str> = t
+        .sensor
+        .iter()
+        .filter(|s| s.modality == "radar")
+        .map(|s| s.channel.as_str())
+        .collect();
+
+    // All radar sweeps: counts per channel and ranges.
+    let ranges = SweepRanges::of(&scope, &radar_rows)?;
+    let radar_returns: u64 = ranges.per_channel.values().map(|v| v.1).sum();
+    let radar_sweeps = radar_rows.len();
+
+    // Keyframes: boxes and the keyframe readings of every sensor.
+    let mut key_rows: HashMap<&str, Vec<usize>> = HashMap::new();
+    for (i, sd) in t.sample_data.iter().enumerate() {
+        if sd.is_key_frame && scope.sample_in_scope(&sd.sample_token) {
+            key_rows
+                .entry(sd.sample_token.as_str())
+                .or_default()
+                .push(i);
+        }
+    }
+    let mut anns: HashMap<&str, Vec<usize>> = HashMap::new();
+    for (i, a) in t.sample_annotation.iter().enumerate() {
+        anns.entry(a.sample_token.as_str()).or_default().push(i);
+    }
+    let samples: Vec<usize> = (0..t.sample.len())
+        .filter(|&i| scope.scenes.contains(t.sample[i].scene_token.as_str()))
+        .collect();
+    let accs: Vec<KeyAcc> = samples
+        .par_iter()
+        .map(|&si| {
+            let s = &t.sample[si];
+            let rows = key_rows.get(s.token.as_str()).cloned().unwrap_or_default();
+            let ann_rows = anns.get(s.token.as_str()).cloned().unwrap_or_default();
+            keyframe(&scope, &rows, &ann_rows)
+        })
+        .collect::<Result<_, DatasetError>>()?;
+    let mut k = KeyAcc::default();
+    for a in accs {
+        k.merge(a);
+    }
+
     let n_key = samples.len();
     let per_sensor = ratio(radar_returns, radar_sweeps as u64);
     Ok(DatasetStats {
@@ -581,29 +674,24 @@ pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, Datase
         radar_returns,
         returns_per_sensor_per_sweep: per_sensor,
         returns_per_sweep_all_sensors: per_sensor * radar_channels.len() as f64,
-        returns_per_channel_per_sweep: per_channel
+        range_histogram: ranges.histogram(),
+        range_share_under_50m: ranges.share_under(50.0),
+        range_share_under_100m: ranges.share_under(100.0),
+        range_share_under_150m: ranges.share_under(150.0),
+        range_median_m: ranges.median(),
+        range_max_m: ranges.range_max,
+        returns_per_channel_per_sweep: ranges
+            .per_channel
             .into_iter()
             .map(|(c, (n, r))| (c, ratio(r, n)))
             .collect(),
-        range_histogram: hist,
-        range_share_under_50m: share_under(50.0),
-        range_share_under_100m: share_under(100.0),
-        range_share_under_150m: share_under(150.0),
-        range_median_m: range_median,
-        range_max_m: range_max,
         radar_share_inside_boxes: ratio(k.radar_inside, k.radar_total),
         lidar_share_inside_boxes: ratio(k.lidar_inside, k.lidar_total),
         lidar_points_per_keyframe: ratio(k.lidar_total, n_key as u64),
         lidar_share_under_50m: ratio(k.lidar_under_50, k.lidar_total),
         boxes_per_keyframe: ratio(k.boxes as u64, n_key as u64),
-        boxes_with_radar_return: BandShares {
-            all: share(bands[0]),
-            r0_50: share(bands[1]),
-            r50_100: share(bands[2]),
-            r100_150: share(bands[3]),
-            boxes: [bands[0].0, bands[1].0, bands[2].0, bands[3].0],
-        },
-        returns_per_box_within_50m: per_class,
+        boxes_with_radar_return: band_shares(&k.per_box),
+        returns_per_box_within_50m: returns_per_box_within_50m(&k.per_box),
     })
 }
 

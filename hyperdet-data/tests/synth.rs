@@ -5,9 +5,10 @@
 
 use hyperdet_data::geometry::{Box3, quat_wxyz, yaw_of};
 use hyperdet_data::pcd::{LidarCloud, NonFinite, RadarCloud};
-use hyperdet_data::synth::agents::{self, Actor, Motion, RoadMotion};
+use hyperdet_data::synth::agents::{self, Actor, Motion};
 use hyperdet_data::synth::ego::Ego;
 use hyperdet_data::synth::layout::{self, Area};
+use hyperdet_data::synth::motion::RoadMotion;
 use hyperdet_data::synth::preset::default_lidars;
 use hyperdet_data::synth::road::{Ground, Road};
 use hyperdet_data::synth::sampling;
@@ -133,14 +134,16 @@ fn doppler_of_static_targets_is_minus_u_dot_sensor_velocity() {
         let lay = layout::build(
             &mut rng,
             &mut srng,
-            Area::Rural,
-            &road,
-            &ground,
-            -260.0,
-            300.0,
-            1.0,
-            true,
-            false,
+            &layout::Placement {
+                area: Area::Rural,
+                road: &road,
+                ground: &ground,
+                s0: -260.0,
+                s1: 300.0,
+                density: 1.0,
+                structures: true,
+                static_agents: false,
+            },
         );
         World::assemble(
             Area::Rural,

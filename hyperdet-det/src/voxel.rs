@@ -1,5 +1,5 @@
 //! Voxelization with a mean VFE (OpenPCDet's `transform_points_to_voxels` + `MeanVFE`,
-//! ALGORITHMS.md section 7): points `[x, y, z, rcs, v_d, dt]` are binned into a regular grid
+//! ALGORITHMS.md section 7): points `[x, y, z, rcs, v_d, dt]` ([`crate::sample`]) are binned into a regular grid
 //! over `range`; each occupied voxel's feature is the mean of its first `max_points_per_voxel`
 //! points (spconv's voxel generator keeps the first points it meets, in input order).
 //!
@@ -12,8 +12,7 @@ use std::collections::HashMap;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// Number of point features (`[x, y, z, rcs, v_d, dt]`).
-pub const POINT_FEATURES: usize = 6;
+use crate::sample::{POINT_FEATURES, PointFeatures};
 
 /// A voxel grid that cannot be built.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -153,10 +152,7 @@ impl Voxels {
 }
 
 /// Voxelizes the frames of a batch (frame `b` is batch index `b`).
-pub fn voxelize(
-    grid: &VoxelGrid,
-    frames: &[&[[f32; POINT_FEATURES]]],
-) -> Result<Voxels, VoxelError> {
+pub fn voxelize(grid: &VoxelGrid, frames: &[&[PointFeatures]]) -> Result<Voxels, VoxelError> {
     let shape = grid.shape()?;
     let cap = grid.max_points_per_voxel as u32;
     let mut rows = Vec::new();

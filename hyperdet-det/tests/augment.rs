@@ -9,10 +9,11 @@ use hyperdet_data::refine::accumulate;
 use hyperdet_data::refine::compensate::static_residuals;
 use hyperdet_data::truckscenes::testkit::{TinySpec, write_tiny};
 use hyperdet_data::{Dataset, FrameOptions};
+use hyperdet_det::augment::bev_overlap;
 use hyperdet_det::augment::copy_paste::{CopyPasteConfig, copy_paste, paste, relocated};
 use hyperdet_det::augment::global::{flip_y, rotate, scale};
 use hyperdet_det::augment::gt_database::GtDatabase;
-use hyperdet_det::augment::{DetSample, GtBox, bev_overlap};
+use hyperdet_det::sample::{DetSample, GtBox};
 use rand::SeedableRng;
 
 fn static_sample() -> DetSample {

@@ -3,6 +3,13 @@
 //! The top of the house: configs, training loops, checkpoints, logging, the experiment runner
 //! and the `hyperdet` command-line interface. Only this crate reads config files, prints
 //! progress or picks a backend.
+//!
+//! Modules, in the order data flows (one per command family):
+//! - [`synth_cmd`]: `hyperdet synth`, the synthetic world;
+//! - [`info`], [`stats_cmd`]: `hyperdet info` and `hyperdet stats`, what a dataset holds;
+//! - [`refine_cmd`]: `hyperdet refine` / `quality` / `bench refine`, the refinement cache;
+//! - [`det`]: `hyperdet train-det` / `detect` / `bench det`, detector training and inference;
+//! - [`eval_cmd`]: `hyperdet eval`, scoring a submission.
 
 pub mod det;
 pub mod eval_cmd;

@@ -418,10 +418,10 @@ pub fn bench_refine_main(a: &BenchRefineArgs) -> Result<()> {
                 c1.push(r.times.compensate_ms);
                 t1.push(r.times.total_ms());
                 let t = Instant::now();
-                let lk = hyperdet_data::refine::targets::lidar_nonground(f, &cfg.targets)?;
+                let lk = hyperdet_data::refine::pseudo_radar::lidar_nonground(f, &cfg.targets)?;
                 let g = t.elapsed().as_secs_f64() * 1e3;
                 let t = Instant::now();
-                let _ = hyperdet_data::refine::targets::targets_from_lidar(
+                let _ = hyperdet_data::refine::pseudo_radar::targets_from_lidar(
                     f,
                     &r.cloud,
                     &lk,

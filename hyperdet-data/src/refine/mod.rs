@@ -6,17 +6,17 @@
 pub mod accumulate;
 pub mod compensate;
 pub mod grid;
+pub mod pseudo_radar;
 pub mod quality;
-pub mod targets;
 pub mod validate;
 
 pub use accumulate::{SensorVelocitySource, accumulate};
 pub use compensate::{CompensateConfig, CompensateStats, IllConditioned, compensate};
+pub use pseudo_radar::{TargetConfig, TargetStats, build_targets};
 pub use quality::{
     LidarReference, Quality, QualityConfig, QualityCounts, frame_counts, lidar_in_range,
     lidar_reference,
 };
-pub use targets::{TargetConfig, TargetStats, build_targets};
 pub use validate::{ChannelFov, FovConfig, FovTest, ValidateConfig, ValidateStats, validate};
 
 use crate::cloud::HyperCloud;

@@ -151,7 +151,7 @@ pub fn lidar_reference(
                 ground_removal: true,
                 ..targets.clone()
             };
-            let lk = super::targets::lidar_nonground(frame, &t)?;
+            let lk = super::pseudo_radar::lidar_nonground(frame, &t)?;
             lk.xyz
                 .iter()
                 .zip(&lk.nonground)

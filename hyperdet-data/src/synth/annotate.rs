@@ -3,9 +3,9 @@
 //! visibility from line-of-sight tests against the LiDARs; and the ego-motion records.
 
 use super::World;
+use super::calibration::Calibration;
 use super::preset::Preset;
 use super::raycast::{Occluders, SolidRef};
-use super::scene::Calibration;
 use crate::geometry::{Box3, quat_to_wxyz, quat_wxyz, yaw_of, yaw_quat};
 use crate::truckscenes::EgoMotion;
 

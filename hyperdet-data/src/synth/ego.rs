@@ -7,13 +7,16 @@
 //! on the tractor; the trailer is a moving obstacle they see (and the annotated
 //! `vehicle.ego_trailer`).
 
-use super::agents::{ActorState, RoadMotion};
+use super::motion::{ActorState, RoadMotion};
 use super::road::{Ground, Road};
 use crate::geometry::{Pose, wrap_angle};
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// Kingpin (fifth wheel) position on the tractor, ego x, metres.
 pub const KINGPIN_X: f64 = 0.5;
+/// The trailer's box (w, l, h), metres (a 13.6 m semi-trailer; the annotated
+/// `vehicle.ego_trailer`).
+pub const TRAILER_WLH: [f64; 3] = [2.55, 13.6, 4.0];
 /// Trailer front overhang ahead of the kingpin, metres.
 pub const TRAILER_FRONT_OVERHANG: f64 = 1.4;
 /// Kingpin to trailer axle group, metres (the articulation model's wheelbase).
@@ -79,7 +82,7 @@ impl Ego {
         let mut e = Self {
             motion,
             trailer,
-            trailer_wlh: super::agents::EGO_TRAILER.wlh,
+            trailer_wlh: TRAILER_WLH,
             road: road.clone(),
             ground: ground.clone(),
             trailer_heading: Vec::new(),

@@ -140,11 +140,64 @@ pub struct Layout {
     pub actors: Vec<Actor>,
 }
 
+/// Where and what to build: an area type over road arc lengths `[s0, s1]` of `road` on
+/// `ground`; structures scaled by `density` (when `structures`), static annotated objects (when
+/// `static_agents`).
+#[derive(Debug, Clone, Copy)]
+pub struct Placement<'a> {
+    pub area: Area,
+    pub road: &'a Road,
+    pub ground: &'a Ground,
+    pub s0: f64,
+    pub s1: f64,
+    pub density: f64,
+    pub structures: bool,
+    pub static_agents: bool,
+}
+
+impl Placement<'_> {
+    /// Arc lengths over `[s0, s1]`, `spacing / density` apart (each gap +-20 %, the first
+    /// offset uniform); none for a spacing or density that is not positive.
+    fn every<R: Rng>(&self, rng: &mut R, spacing: f64) -> Vec<f64> {
+        if spacing.is_nan() || spacing <= 0.0 || self.density <= 0.0 {
+            return Vec::new();
+        }
+        let spacing = spacing / self.density;
+        let mut v = Vec::new();
+        let mut s = self.s0 + uniform(rng, 0.0, spacing);
+        while s < self.s1 {
+            v.push(s);
+            s += spacing * uniform(rng, 0.8, 1.2);
+        }
+        v
+    }
+}
+
+/// A static annotated object before it is placed: its class, size (w, l, h), the height of its
+/// box bottom above the ground and its sign mounting.
+#[derive(Debug, Clone, Copy)]
+struct StaticObject {
+    class: agents::ClassSpec,
+    wlh: [f64; 3],
+    lift: f64,
+    overhanging: bool,
+}
+
+impl StaticObject {
+    /// An object of `class` and size `wlh` standing on the ground.
+    fn on_ground(class: agents::ClassSpec, wlh: [f64; 3]) -> Self {
+        Self {
+            class,
+            wlh,
+            lift: 0.0,
+            overhanging: false,
+        }
+    }
+}
+
 struct Builder<'a> {
-    road: &'a Road,
-    ground: &'a Ground,
+    p: Placement<'a>,
     out: Layout,
-    density: f64,
     /// Road-coordinate rectangles `[s0, s1, d0, d1]` kept free of vegetation and fences
     /// (parking lots, farmyards).
     clear: Vec<[f64; 4]>,
@@ -165,9 +218,9 @@ impl Builder<'_> {
     /// A structure at road coordinates `(s, d)`, bottom `bottom` above the ground, with half
     /// extents `half` (length along the road, width, height), yawed `yaw_off` from the road.
     fn put(&mut self, s: f64, d: f64, bottom: f64, half: [f64; 3], yaw_off: f64, mat: Material) {
-        let xy = self.road.world(s, d);
-        let heading = self.road.at(s).heading;
-        let z = self.ground.plane(xy[0], xy[1]) + bottom + half[2];
+        let xy = self.p.road.world(s, d);
+        let heading = self.p.road.at(s).heading;
+        let z = self.p.ground.plane(xy[0], xy[1]) + bottom + half[2];
         self.out.structures.push(Solid::new(
             [xy[0], xy[1], z],
             half,
@@ -234,21 +287,18 @@ impl Builder<'_> {
     }
 
     /// Trees and bushes in the band `|d|` in `[d_in, d_out]` on the side `side` (+1 left,
-    /// -1 right) over `[s0, s1]`, with densities per square metre.
-    #[allow(clippy::too_many_arguments)]
+    /// -1 right) over the placement's `[s0, s1]`, with densities per square metre.
     fn vegetation<R: Rng>(
         &mut self,
         rng: &mut R,
         side: f64,
-        d_in: f64,
-        d_out: f64,
-        s0: f64,
-        s1: f64,
+        [d_in, d_out]: [f64; 2],
         trees_m2: f64,
         bushes_m2: f64,
     ) {
+        let (s0, s1) = (self.p.s0, self.p.s1);
         let area = (d_out - d_in).max(0.0) * (s1 - s0).max(0.0);
-        for _ in 0..poisson(rng, trees_m2 * area * self.density) {
+        for _ in 0..poisson(rng, trees_m2 * area * self.p.density) {
             let s = uniform(rng, s0, s1);
             let d = side * uniform(rng, d_in, d_out);
             if self.is_clear(s, d) {
@@ -275,7 +325,7 @@ impl Builder<'_> {
                 materials::CROWN,
             );
         }
-        for _ in 0..poisson(rng, bushes_m2 * area * self.density) {
+        for _ in 0..poisson(rng, bushes_m2 * area * self.p.density) {
             let s = uniform(rng, s0, s1);
             let d = side * uniform(rng, d_in, d_out);
             if self.is_clear(s, d) {
@@ -299,11 +349,16 @@ impl Builder<'_> {
         let plate = uniform(rng, 0.7, 1.4);
         let post_h = uniform(rng, 2.0, 2.6);
         self.pole(s, d, post_h + plate, 0.05);
-        self.static_actor(agents::SIGN, s, d, dir, [plate, 0.08, plate], post_h, false);
+        let obj = StaticObject {
+            lift: post_h,
+            ..StaticObject::on_ground(agents::SIGN, [plate, 0.08, plate])
+        };
+        self.static_actor(obj, s, d, dir);
     }
 
     /// A gantry across the forward carriageway with overhanging signs.
-    fn gantry<R: Rng>(&mut self, rng: &mut R, s: f64, lanes: &Lanes) {
+    fn gantry<R: Rng>(&mut self, rng: &mut R, s: f64) {
+        let lanes = &self.p.road.lanes;
         let d_in = -lanes.median / 2.0;
         let d_out = lanes.right_edge() - 0.5;
         let mid = 0.5 * (d_in + d_out);
@@ -314,33 +369,31 @@ impl Builder<'_> {
         let n = rng.random_range(1..=lanes.forward.max(1));
         for i in 0..n {
             let d = lanes.forward_lane(i);
-            self.static_actor(agents::SIGN, s - 0.5, d, 1.0, [3.2, 0.1, 2.2], 5.4, true);
+            let sign = StaticObject {
+                class: agents::SIGN,
+                wlh: [3.2, 0.1, 2.2],
+                lift: 5.4,
+                overhanging: true,
+            };
+            self.static_actor(sign, s - 0.5, d, 1.0);
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn static_actor(
-        &mut self,
-        class: agents::ClassSpec,
-        s: f64,
-        d: f64,
-        dir: f64,
-        wlh: [f64; 3],
-        lift: f64,
-        overhanging: bool,
-    ) {
-        let xy = self.road.world(s, d);
-        let heading = self.road.at(s).heading + if dir < 0.0 { std::f64::consts::PI } else { 0.0 };
+    /// `obj` at `(s, d)`, facing traffic travelling along `dir`.
+    fn static_actor(&mut self, obj: StaticObject, s: f64, d: f64, dir: f64) {
+        let xy = self.p.road.world(s, d);
+        let heading =
+            self.p.road.at(s).heading + if dir < 0.0 { std::f64::consts::PI } else { 0.0 };
         let mut a = Actor::new(
-            class,
+            obj.class,
             Motion::Fixed {
                 xy,
                 yaw: crate::geometry::wrap_angle(heading),
             },
         );
-        a.wlh = wlh;
-        a.lift = lift;
-        a.overhanging = overhanging;
+        a.wlh = obj.wlh;
+        a.lift = obj.lift;
+        a.overhanging = obj.overhanging;
         a.parked = true;
         self.out.actors.push(a);
     }
@@ -354,8 +407,8 @@ impl Builder<'_> {
         d: f64,
         yaw_off: f64,
     ) {
-        let xy = self.road.world(s, d);
-        let heading = self.road.at(s).heading + yaw_off;
+        let xy = self.p.road.world(s, d);
+        let heading = self.p.road.at(s).heading + yaw_off;
         let mut a = Actor::new(
             class,
             Motion::Fixed {
@@ -368,25 +421,17 @@ impl Builder<'_> {
         self.out.actors.push(a);
     }
 
-    /// A farmstead on `side` at `s`: a house and a barn set back from the road, cars and
-    /// farm vehicles in the yard between them and the road.
-    #[allow(clippy::too_many_arguments)]
-    fn farmstead<R: Rng>(
-        &mut self,
-        rng: &mut R,
-        side: f64,
-        edge: f64,
-        s: f64,
-        structures: bool,
-        agents: bool,
-    ) {
+    /// A farmstead on `side` at `s`: a house and a barn set back from the road (when the
+    /// placement has structures), cars and farm vehicles in the yard between them and the road
+    /// (when it has static agents).
+    fn farmstead<R: Rng>(&mut self, rng: &mut R, side: f64, edge: f64, s: f64) {
         self.keep_clear(
             s - 30.0,
             s + 30.0,
             side * (edge + 2.0),
             side * (edge + 38.0),
         );
-        if structures {
+        if self.p.structures {
             let (l, w) = (uniform(rng, 10.0, 16.0), uniform(rng, 8.0, 11.0));
             self.put(
                 s - 12.0,
@@ -406,7 +451,7 @@ impl Builder<'_> {
                 materials::BUILDING,
             );
         }
-        if agents {
+        if self.p.static_agents {
             for _ in 0..rng.random_range(1..=3) {
                 let class = if rng.random::<f64>() < 0.8 {
                     agents::CAR
@@ -434,7 +479,6 @@ impl Builder<'_> {
 
     /// A static agent of `class` with size `wlh` (drawn around it) at `(s, d)`, yawed
     /// `yaw_off` from the road.
-    #[allow(clippy::too_many_arguments)]
     fn parked_as<R: Rng>(
         &mut self,
         rng: &mut R,
@@ -450,16 +494,8 @@ impl Builder<'_> {
     /// A construction zone on the shoulder of the forward (`dir` +1, right) or backward (-1,
     /// left) carriageway: cones at the lane edge, barriers behind, spaced out for short works
     /// or end to end (`continuous`, the mobile barrier line of a long-term motorway site).
-    #[allow(clippy::too_many_arguments)]
-    fn construction<R: Rng>(
-        &mut self,
-        rng: &mut R,
-        s0: f64,
-        len: f64,
-        lanes: &Lanes,
-        dir: f64,
-        continuous: bool,
-    ) {
+    fn construction<R: Rng>(&mut self, rng: &mut R, s0: f64, len: f64, dir: f64, continuous: bool) {
+        let lanes = &self.p.road.lanes;
         // The outer road edge and the inward direction from it.
         let (edge, inward) = if dir > 0.0 {
             (lanes.right_edge(), 1.0)
@@ -469,15 +505,8 @@ impl Builder<'_> {
         let d_cone = edge + inward * lanes.shoulder.min(2.0) * 0.8;
         let mut s = s0;
         while s < s0 + len {
-            self.static_actor(
-                agents::CONE,
-                s,
-                d_cone,
-                dir,
-                jitter(rng, agents::CONE),
-                0.0,
-                false,
-            );
+            let cone = StaticObject::on_ground(agents::CONE, jitter(rng, agents::CONE));
+            self.static_actor(cone, s, d_cone, dir);
             s += uniform(rng, 9.0, 14.0);
         }
         let mut s = s0 + 5.0;
@@ -489,20 +518,386 @@ impl Builder<'_> {
             }
             let pitch = wlh[1] + 0.15;
             // A barrier element is centred half a pitch ahead of where it starts.
-            self.static_actor(
-                agents::BARRIER,
-                s + pitch / 2.0,
-                edge + inward * 0.3,
-                dir,
-                wlh,
-                0.0,
-                false,
-            );
+            let barrier = StaticObject::on_ground(agents::BARRIER, wlh);
+            self.static_actor(barrier, s + pitch / 2.0, edge + inward * 0.3, dir);
             s += if continuous {
                 pitch
             } else {
                 pitch + uniform(rng, 1.0, 10.0)
             };
+        }
+    }
+
+    /// Motorway: guard rails (shoulders and median), an occasional noise wall, delineator
+    /// and lighting poles, roadside woods; signs, gantries and roadworks.
+    fn highway<R: Rng>(&mut self, rng: &mut R, srng: &mut R) {
+        let p = self.p;
+        let lanes = &p.road.lanes;
+        let (re, le) = (lanes.right_edge(), lanes.left_edge());
+        let (s0, s1) = (p.s0, p.s1);
+        if p.structures {
+            self.rail(re - 0.5, s0, s1);
+            self.rail(le + 0.5, s0, s1);
+            self.rail(-lanes.median / 2.0 + 0.4, s0, s1);
+            self.rail(lanes.median / 2.0 - 0.4, s0, s1);
+            if rng.random::<f64>() < 0.35 {
+                let len = uniform(rng, 200.0, 500.0);
+                let a = uniform(rng, s0, (s1 - len).max(s0));
+                let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                let d = if side > 0.0 { le + 4.0 } else { re - 4.0 };
+                self.wall(d, a, a + len, uniform(rng, 3.0, 5.0));
+            }
+            for s in p.every(rng, 50.0) {
+                self.pole(s, re - 0.9, 1.1, 0.06);
+                self.pole(s + 25.0, le + 0.9, 1.1, 0.06);
+            }
+            for s in p.every(rng, 90.0) {
+                self.pole(s, re - 2.5, 10.0, 0.15);
+            }
+            for side in [-1.0, 1.0] {
+                let edge = if side > 0.0 { le } else { -re };
+                self.vegetation(rng, side, [edge + 2.0, edge + 45.0], 0.004, 0.006);
+                // The landscape beyond: woods and hedgerows out to the radar's range.
+                self.vegetation(rng, side, [edge + 45.0, edge + 190.0], 0.004, 0.002);
+            }
+            if rng.random::<f64>() < 0.3 {
+                self.fence(re - 12.0, s0, s1);
+            }
+        }
+        if p.static_agents {
+            for s in p.every(srng, 35.0) {
+                self.sign(srng, s, re - 1.5, 1.0);
+            }
+            for s in p.every(srng, 35.0) {
+                self.sign(srng, s, le + 1.5, -1.0);
+            }
+            if p.structures {
+                for s in p.every(srng, 600.0) {
+                    self.gantry(srng, s);
+                }
+            }
+            // Long-term roadworks (a continuous barrier line) and short-term works, on the
+            // ego's carriageway or the oncoming one.
+            for (p, dir) in [(0.35, 1.0), (0.2, -1.0)] {
+                if srng.random::<f64>() < p {
+                    let a = uniform(srng, s0 + 100.0, (s1 - 450.0).max(s0 + 100.0));
+                    let len = uniform(srng, 200.0, 450.0);
+                    self.construction(srng, a, len, dir, true);
+                }
+            }
+            if srng.random::<f64>() < 0.8 {
+                let dir = if srng.random::<f64>() < 0.6 {
+                    1.0
+                } else {
+                    -1.0
+                };
+                let a = uniform(srng, s0 + 100.0, (s1 - 300.0).max(s0 + 100.0));
+                let len = uniform(srng, 80.0, 200.0);
+                self.construction(srng, a, len, dir, false);
+            }
+        }
+    }
+
+    /// Country road: farmsteads, partial guard rails, delineator and utility poles, woods,
+    /// hedgerows and fences; signs, animals and a herd, short roadworks.
+    fn rural<R: Rng>(&mut self, rng: &mut R, srng: &mut R) {
+        let p = self.p;
+        let lanes = &p.road.lanes;
+        let (re, le) = (lanes.right_edge(), lanes.left_edge());
+        let (s0, s1) = (p.s0, p.s1);
+        // Farmsteads along the road, placed before the vegetation they clear.
+        for s in p.every(srng, 120.0) {
+            if srng.random::<f64>() < 0.7 {
+                let side = if srng.random::<bool>() { 1.0 } else { -1.0 };
+                let edge = if side > 0.0 { le } else { -re };
+                self.farmstead(srng, side, edge, s);
+            }
+        }
+        if p.structures {
+            for side in [-1.0, 1.0] {
+                let edge = if side > 0.0 { le } else { re };
+                if rng.random::<f64>() < 0.5 {
+                    let len = uniform(rng, 150.0, 400.0);
+                    let a = uniform(rng, s0, (s1 - len).max(s0));
+                    self.rail(edge + side * 0.5, a, a + len);
+                }
+            }
+            for s in p.every(rng, 50.0) {
+                self.pole(s, re - 0.75, 1.0, 0.06);
+                self.pole(s + 25.0, le + 0.75, 1.0, 0.06);
+            }
+            let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            for s in p.every(rng, 45.0) {
+                self.pole(s, side * (le + 6.0), 9.0, 0.15);
+            }
+            for side in [-1.0, 1.0] {
+                let edge = if side > 0.0 { le } else { -re };
+                self.vegetation(rng, side, [edge + 1.5, edge + 40.0], 0.006, 0.007);
+                self.vegetation(rng, side, [edge + 40.0, edge + 190.0], 0.0053, 0.002);
+                if rng.random::<f64>() < 0.3 {
+                    self.fence(side * (edge + 8.0), s0, s1);
+                }
+            }
+        }
+        if p.static_agents {
+            let mut left = false;
+            for s in p.every(srng, 30.0) {
+                if left {
+                    self.sign(srng, s, le + 1.2, -1.0);
+                } else {
+                    self.sign(srng, s, re - 1.2, 1.0);
+                }
+                left = !left;
+            }
+            if srng.random::<f64>() < 0.3 {
+                let s = uniform(srng, s0, s1);
+                let side = if srng.random::<bool>() { 1.0 } else { -1.0 };
+                let d = side * (le + uniform(srng, 15.0, 50.0));
+                let yaw = uniform(srng, 0.0, std::f64::consts::TAU);
+                self.parked(srng, agents::ANIMAL, s, d, yaw);
+            }
+            // A herd grazing on a pasture beside the road.
+            if srng.random::<f64>() < 0.35 {
+                let side = if srng.random::<bool>() { 1.0 } else { -1.0 };
+                let (cs, cd) = (uniform(srng, s0, s1), le + uniform(srng, 20.0, 60.0));
+                for _ in 0..srng.random_range(4..=14) {
+                    let s = cs + uniform(srng, -30.0, 30.0);
+                    let d = side * (cd + uniform(srng, -12.0, 12.0));
+                    let yaw = uniform(srng, 0.0, std::f64::consts::TAU);
+                    self.parked_as(srng, agents::ANIMAL, [0.8, 2.3, 1.45], s, d, yaw);
+                }
+            }
+            if srng.random::<f64>() < 0.3 {
+                let a = uniform(srng, s0 + 100.0, (s1 - 300.0).max(s0 + 100.0));
+                let len = uniform(srng, 60.0, 150.0);
+                self.construction(srng, a, len, 1.0, false);
+            }
+        }
+    }
+
+    /// Street: facades behind the sidewalks, street lights and furniture, street trees;
+    /// signs, parked cars, bicycle racks, wheelie bins, short roadworks.
+    fn city<R: Rng>(&mut self, rng: &mut R, srng: &mut R) {
+        let p = self.p;
+        let lanes = &p.road.lanes;
+        let (re, le) = (lanes.right_edge(), lanes.left_edge());
+        let (s0, s1) = (p.s0, p.s1);
+        let sidewalk = 3.5;
+        if p.structures {
+            for side in [-1.0, 1.0] {
+                let edge = if side > 0.0 { le } else { -re };
+                let setback = edge + sidewalk;
+                let mut s = s0;
+                while s < s1 {
+                    let len = uniform(rng, 12.0, 40.0);
+                    let depth = uniform(rng, 10.0, 20.0);
+                    let h = uniform(rng, 7.0, 24.0);
+                    if rng.random::<f64>() < 0.9 * p.density.min(1.0) {
+                        self.put(
+                            s + len / 2.0,
+                            side * (setback + depth / 2.0),
+                            0.0,
+                            [len / 2.0, depth / 2.0, h / 2.0],
+                            0.0,
+                            materials::BUILDING,
+                        );
+                    }
+                    s += len + uniform(rng, 0.0, 10.0);
+                }
+                self.out.reflectors.push(Reflector {
+                    d: side * setback,
+                    s0,
+                    s1,
+                });
+            }
+            for s in p.every(rng, 30.0) {
+                self.pole(s, re - 0.5, 7.0, 0.12);
+                self.pole(s + 15.0, le + 0.5, 7.0, 0.12);
+            }
+            // Street furniture: bollards, bins, railings along the kerbs.
+            for s in p.every(rng, 9.0) {
+                self.pole(s, re - 0.3, 1.0, 0.08);
+                self.pole(s + 4.5, le + 0.3, 1.0, 0.08);
+            }
+            for side in [-1.0, 1.0] {
+                let edge = if side > 0.0 { le } else { -re };
+                for s in p.every(rng, 16.0) {
+                    if rng.random::<f64>() < 0.6 {
+                        let d = side * (edge + 1.8);
+                        let trunk_h = uniform(rng, 2.0, 3.0);
+                        self.put(
+                            s,
+                            d,
+                            0.0,
+                            [0.15, 0.15, trunk_h / 2.0],
+                            0.0,
+                            materials::TRUNK,
+                        );
+                        let c = uniform(rng, 1.2, 2.2);
+                        self.put(
+                            s,
+                            d,
+                            trunk_h - 0.2,
+                            [c, c, uniform(rng, 1.2, 2.5)],
+                            0.0,
+                            materials::CROWN,
+                        );
+                    }
+                }
+            }
+        }
+        if p.static_agents {
+            let mut left = false;
+            for s in p.every(srng, 35.0) {
+                if left {
+                    self.sign(srng, s, le + 0.6, -1.0);
+                } else {
+                    self.sign(srng, s, re - 0.6, 1.0);
+                }
+                left = !left;
+            }
+            for (d, dir) in [(re + 1.1, 0.0), (le - 1.1, std::f64::consts::PI)] {
+                let mut s = s0;
+                while s < s1 {
+                    if srng.random::<f64>() < 0.4 {
+                        let class = if srng.random::<f64>() < 0.85 {
+                            agents::CAR
+                        } else {
+                            agents::VAN
+                        };
+                        self.parked(srng, class, s, d, dir);
+                    }
+                    s += uniform(srng, 6.0, 8.0);
+                }
+            }
+            for side in [-1.0, 1.0] {
+                let edge = if side > 0.0 { le } else { -re };
+                for s in p.every(srng, 150.0) {
+                    for k in 0..srng.random_range(1..5) {
+                        self.parked(
+                            srng,
+                            agents::BICYCLE,
+                            s + k as f64 * 0.8,
+                            side * (edge + 2.5),
+                            std::f64::consts::FRAC_PI_2,
+                        );
+                    }
+                }
+            }
+            // Wheelie bins against the facades.
+            for side in [-1.0, 1.0] {
+                let edge = if side > 0.0 { le } else { -re };
+                for s in p.every(srng, 15.0) {
+                    if srng.random::<f64>() < 0.5 {
+                        let yaw = std::f64::consts::FRAC_PI_2 * side;
+                        self.parked(srng, agents::PUSHABLE, s, side * (edge + 3.1), yaw);
+                    }
+                }
+            }
+            if srng.random::<f64>() < 0.3 {
+                let a = uniform(srng, s0 + 100.0, (s1 - 200.0).max(s0 + 100.0));
+                let len = uniform(srng, 40.0, 100.0);
+                self.construction(srng, a, len, 1.0, false);
+            }
+        }
+    }
+
+    /// Freight terminal: container rows on one side, a warehouse behind parked trailers on
+    /// the other; signs, dollies and cones.
+    fn terminal<R: Rng>(&mut self, rng: &mut R, srng: &mut R) {
+        let p = self.p;
+        let lanes = &p.road.lanes;
+        let (re, le) = (lanes.right_edge(), lanes.left_edge());
+        let (s0, s1) = (p.s0, p.s1);
+        // Side A (left): container stacks; side B (right): parked trailers, then a warehouse.
+        let side_a = if rng.random::<bool>() { 1.0 } else { -1.0 };
+        let (edge_a, edge_b) = if side_a > 0.0 { (le, -re) } else { (-re, le) };
+        if p.structures {
+            let mut row_d = edge_a + 3.0;
+            let mut first = true;
+            while row_d < edge_a + 45.0 {
+                let mut s = s0;
+                while s < s1 {
+                    let n = rng.random_range(1..=4) as f64;
+                    if rng.random::<f64>() < 0.85 * p.density.min(1.0) {
+                        self.put(
+                            s + 6.1,
+                            side_a * (row_d + 1.22),
+                            0.0,
+                            [6.1, 1.22, 1.295 * n],
+                            0.0,
+                            materials::CONTAINER,
+                        );
+                    }
+                    s += 12.2 + uniform(rng, 0.3, 3.0);
+                }
+                if first {
+                    self.out.reflectors.push(Reflector {
+                        d: side_a * row_d,
+                        s0,
+                        s1,
+                    });
+                    first = false;
+                }
+                row_d += 2.44
+                    + if rng.random::<f64>() < 0.5 {
+                        0.3
+                    } else {
+                        uniform(rng, 6.0, 12.0)
+                    };
+            }
+            let wd = edge_b + 22.0;
+            let mut s = s0;
+            while s < s1 {
+                let len = uniform(rng, 60.0, 120.0);
+                self.put(
+                    s + len / 2.0,
+                    -side_a * (wd + 15.0),
+                    0.0,
+                    [len / 2.0, 15.0, uniform(rng, 8.0, 14.0) / 2.0],
+                    0.0,
+                    materials::BUILDING,
+                );
+                s += len + uniform(rng, 10.0, 30.0);
+            }
+            self.out.reflectors.push(Reflector {
+                d: -side_a * wd,
+                s0,
+                s1,
+            });
+            for s in p.every(rng, 80.0) {
+                self.pole(s, -side_a * (edge_b + 1.0), 20.0, 0.3);
+            }
+            self.fence(side_a * (edge_a + 1.5), s0, s1);
+        }
+        if p.static_agents {
+            let mut s = s0;
+            while s < s1 {
+                if srng.random::<f64>() < 0.25 {
+                    let d = -side_a * (edge_b + 1.5 + 6.8);
+                    self.parked(srng, agents::TRAILER, s, d, std::f64::consts::FRAC_PI_2);
+                }
+                s += uniform(srng, 3.4, 4.5);
+            }
+            for s in p.every(srng, 90.0) {
+                self.sign(srng, s, -side_a * (edge_b + 0.5), -side_a);
+            }
+            // Dollies and trolleys left beside the container rows.
+            for _ in 0..poisson(srng, 6.0) {
+                let s = uniform(srng, s0, s1);
+                let yaw = uniform(srng, 0.0, std::f64::consts::TAU);
+                let wlh = [
+                    uniform(srng, 0.8, 1.2),
+                    uniform(srng, 1.2, 2.0),
+                    uniform(srng, 0.4, 1.2),
+                ];
+                self.parked_as(srng, agents::PUSHABLE, wlh, s, side_a * (edge_a - 1.0), yaw);
+            }
+            for _ in 0..poisson(srng, 8.0) {
+                let s = uniform(srng, s0, s1);
+                let cone = StaticObject::on_ground(agents::CONE, jitter(srng, agents::CONE));
+                self.static_actor(cone, s, side_a * (edge_a + 1.0), 1.0);
+            }
         }
     }
 }
@@ -517,399 +912,21 @@ pub fn jitter<R: Rng>(rng: &mut R, class: agents::ClassSpec) -> [f64; 3] {
     wlh
 }
 
-/// Builds the static world of an area over road arc lengths `[s0, s1]`: structures scaled by
-/// `density` (when `structures`) drawn from `rng`, static annotated objects (when
-/// `static_agents`) and the farmsteads and gantries that carry them drawn from `srng`, so that
+/// Builds the static world of `p`'s area over its road arc lengths: structures scaled by its
+/// density (when it asks for structures) drawn from `rng`, static annotated objects (when it
+/// asks for them) and the farmsteads and gantries that carry them drawn from `srng`, so that
 /// changing what is annotated does not reshuffle the background or the traffic.
-#[allow(clippy::too_many_arguments)]
-pub fn build<R: Rng>(
-    rng: &mut R,
-    srng: &mut R,
-    area: Area,
-    road: &Road,
-    ground: &Ground,
-    s0: f64,
-    s1: f64,
-    density: f64,
-    structures: bool,
-    static_agents: bool,
-) -> Layout {
-    let lanes = road.lanes.clone();
+pub fn build<R: Rng>(rng: &mut R, srng: &mut R, p: &Placement) -> Layout {
     let mut b = Builder {
-        road,
-        ground,
+        p: *p,
         out: Layout::default(),
-        density,
         clear: Vec::new(),
     };
-    let re = lanes.right_edge();
-    let le = lanes.left_edge();
-    let every = |rng: &mut R, spacing: f64| -> Vec<f64> {
-        if spacing.is_nan() || spacing <= 0.0 || density <= 0.0 {
-            return Vec::new();
-        }
-        let spacing = spacing / density;
-        let mut v = Vec::new();
-        let mut s = s0 + uniform(rng, 0.0, spacing);
-        while s < s1 {
-            v.push(s);
-            s += spacing * uniform(rng, 0.8, 1.2);
-        }
-        v
-    };
-    match area {
-        Area::Highway => {
-            if structures {
-                b.rail(re - 0.5, s0, s1);
-                b.rail(le + 0.5, s0, s1);
-                b.rail(-lanes.median / 2.0 + 0.4, s0, s1);
-                b.rail(lanes.median / 2.0 - 0.4, s0, s1);
-                if rng.random::<f64>() < 0.35 {
-                    let len = uniform(rng, 200.0, 500.0);
-                    let a = uniform(rng, s0, (s1 - len).max(s0));
-                    let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
-                    let d = if side > 0.0 { le + 4.0 } else { re - 4.0 };
-                    b.wall(d, a, a + len, uniform(rng, 3.0, 5.0));
-                }
-                for s in every(rng, 50.0) {
-                    b.pole(s, re - 0.9, 1.1, 0.06);
-                    b.pole(s + 25.0, le + 0.9, 1.1, 0.06);
-                }
-                for s in every(rng, 90.0) {
-                    b.pole(s, re - 2.5, 10.0, 0.15);
-                }
-                for side in [-1.0, 1.0] {
-                    let edge = if side > 0.0 { le } else { -re };
-                    b.vegetation(rng, side, edge + 2.0, edge + 45.0, s0, s1, 0.004, 0.006);
-                    // The landscape beyond: woods and hedgerows out to the radar's range.
-                    b.vegetation(rng, side, edge + 45.0, edge + 190.0, s0, s1, 0.004, 0.002);
-                }
-                if rng.random::<f64>() < 0.3 {
-                    b.fence(re - 12.0, s0, s1);
-                }
-            }
-            if static_agents {
-                for s in every(srng, 35.0) {
-                    b.sign(srng, s, re - 1.5, 1.0);
-                }
-                for s in every(srng, 35.0) {
-                    b.sign(srng, s, le + 1.5, -1.0);
-                }
-                if structures {
-                    for s in every(srng, 600.0) {
-                        b.gantry(srng, s, &lanes);
-                    }
-                }
-                // Long-term roadworks (a continuous barrier line) and short-term works, on the
-                // ego's carriageway or the oncoming one.
-                for (p, dir) in [(0.35, 1.0), (0.2, -1.0)] {
-                    if srng.random::<f64>() < p {
-                        let a = uniform(srng, s0 + 100.0, (s1 - 450.0).max(s0 + 100.0));
-                        let len = uniform(srng, 200.0, 450.0);
-                        b.construction(srng, a, len, &lanes, dir, true);
-                    }
-                }
-                if srng.random::<f64>() < 0.8 {
-                    let dir = if srng.random::<f64>() < 0.6 {
-                        1.0
-                    } else {
-                        -1.0
-                    };
-                    let a = uniform(srng, s0 + 100.0, (s1 - 300.0).max(s0 + 100.0));
-                    let len = uniform(srng, 80.0, 200.0);
-                    b.construction(srng, a, len, &lanes, dir, false);
-                }
-            }
-        }
-        Area::Rural => {
-            // Farmsteads along the road, placed before the vegetation they clear.
-            for s in every(srng, 120.0) {
-                if srng.random::<f64>() < 0.7 {
-                    let side = if srng.random::<bool>() { 1.0 } else { -1.0 };
-                    let edge = if side > 0.0 { le } else { -re };
-                    b.farmstead(srng, side, edge, s, structures, static_agents);
-                }
-            }
-            if structures {
-                for side in [-1.0, 1.0] {
-                    let edge = if side > 0.0 { le } else { re };
-                    if rng.random::<f64>() < 0.5 {
-                        let len = uniform(rng, 150.0, 400.0);
-                        let a = uniform(rng, s0, (s1 - len).max(s0));
-                        b.rail(edge + side * 0.5, a, a + len);
-                    }
-                }
-                for s in every(rng, 50.0) {
-                    b.pole(s, re - 0.75, 1.0, 0.06);
-                    b.pole(s + 25.0, le + 0.75, 1.0, 0.06);
-                }
-                let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
-                for s in every(rng, 45.0) {
-                    b.pole(s, side * (le + 6.0), 9.0, 0.15);
-                }
-                for side in [-1.0, 1.0] {
-                    let edge = if side > 0.0 { le } else { -re };
-                    b.vegetation(rng, side, edge + 1.5, edge + 40.0, s0, s1, 0.006, 0.007);
-                    b.vegetation(rng, side, edge + 40.0, edge + 190.0, s0, s1, 0.0053, 0.002);
-                    if rng.random::<f64>() < 0.3 {
-                        b.fence(side * (edge + 8.0), s0, s1);
-                    }
-                }
-            }
-            if static_agents {
-                let mut left = false;
-                for s in every(srng, 30.0) {
-                    if left {
-                        b.sign(srng, s, le + 1.2, -1.0);
-                    } else {
-                        b.sign(srng, s, re - 1.2, 1.0);
-                    }
-                    left = !left;
-                }
-                if srng.random::<f64>() < 0.3 {
-                    let s = uniform(srng, s0, s1);
-                    let side = if srng.random::<bool>() { 1.0 } else { -1.0 };
-                    let d = side * (le + uniform(srng, 15.0, 50.0));
-                    let yaw = uniform(srng, 0.0, std::f64::consts::TAU);
-                    b.parked(srng, agents::ANIMAL, s, d, yaw);
-                }
-                // A herd grazing on a pasture beside the road.
-                if srng.random::<f64>() < 0.35 {
-                    let side = if srng.random::<bool>() { 1.0 } else { -1.0 };
-                    let (cs, cd) = (uniform(srng, s0, s1), le + uniform(srng, 20.0, 60.0));
-                    for _ in 0..srng.random_range(4..=14) {
-                        let s = cs + uniform(srng, -30.0, 30.0);
-                        let d = side * (cd + uniform(srng, -12.0, 12.0));
-                        let yaw = uniform(srng, 0.0, std::f64::consts::TAU);
-                        b.parked_as(srng, agents::ANIMAL, [0.8, 2.3, 1.45], s, d, yaw);
-                    }
-                }
-                if srng.random::<f64>() < 0.3 {
-                    let a = uniform(srng, s0 + 100.0, (s1 - 300.0).max(s0 + 100.0));
-                    let len = uniform(srng, 60.0, 150.0);
-                    b.construction(srng, a, len, &lanes, 1.0, false);
-                }
-            }
-        }
-        Area::City => {
-            let sidewalk = 3.5;
-            if structures {
-                for side in [-1.0, 1.0] {
-                    let edge = if side > 0.0 { le } else { -re };
-                    let setback = edge + sidewalk;
-                    let mut s = s0;
-                    while s < s1 {
-                        let len = uniform(rng, 12.0, 40.0);
-                        let depth = uniform(rng, 10.0, 20.0);
-                        let h = uniform(rng, 7.0, 24.0);
-                        if rng.random::<f64>() < 0.9 * density.min(1.0) {
-                            b.put(
-                                s + len / 2.0,
-                                side * (setback + depth / 2.0),
-                                0.0,
-                                [len / 2.0, depth / 2.0, h / 2.0],
-                                0.0,
-                                materials::BUILDING,
-                            );
-                        }
-                        s += len + uniform(rng, 0.0, 10.0);
-                    }
-                    b.out.reflectors.push(Reflector {
-                        d: side * setback,
-                        s0,
-                        s1,
-                    });
-                }
-                for s in every(rng, 30.0) {
-                    b.pole(s, re - 0.5, 7.0, 0.12);
-                    b.pole(s + 15.0, le + 0.5, 7.0, 0.12);
-                }
-                // Street furniture: bollards, bins, railings along the kerbs.
-                for s in every(rng, 9.0) {
-                    b.pole(s, re - 0.3, 1.0, 0.08);
-                    b.pole(s + 4.5, le + 0.3, 1.0, 0.08);
-                }
-                for side in [-1.0, 1.0] {
-                    let edge = if side > 0.0 { le } else { -re };
-                    for s in every(rng, 16.0) {
-                        if rng.random::<f64>() < 0.6 {
-                            let d = side * (edge + 1.8);
-                            let trunk_h = uniform(rng, 2.0, 3.0);
-                            b.put(
-                                s,
-                                d,
-                                0.0,
-                                [0.15, 0.15, trunk_h / 2.0],
-                                0.0,
-                                materials::TRUNK,
-                            );
-                            let c = uniform(rng, 1.2, 2.2);
-                            b.put(
-                                s,
-                                d,
-                                trunk_h - 0.2,
-                                [c, c, uniform(rng, 1.2, 2.5)],
-                                0.0,
-                                materials::CROWN,
-                            );
-                        }
-                    }
-                }
-            }
-            if static_agents {
-                let mut left = false;
-                for s in every(srng, 35.0) {
-                    if left {
-                        b.sign(srng, s, le + 0.6, -1.0);
-                    } else {
-                        b.sign(srng, s, re - 0.6, 1.0);
-                    }
-                    left = !left;
-                }
-                for (d, dir) in [(re + 1.1, 0.0), (le - 1.1, std::f64::consts::PI)] {
-                    let mut s = s0;
-                    while s < s1 {
-                        if srng.random::<f64>() < 0.4 {
-                            let class = if srng.random::<f64>() < 0.85 {
-                                agents::CAR
-                            } else {
-                                agents::VAN
-                            };
-                            b.parked(srng, class, s, d, dir);
-                        }
-                        s += uniform(srng, 6.0, 8.0);
-                    }
-                }
-                for side in [-1.0, 1.0] {
-                    let edge = if side > 0.0 { le } else { -re };
-                    for s in every(srng, 150.0) {
-                        for k in 0..srng.random_range(1..5) {
-                            b.parked(
-                                srng,
-                                agents::BICYCLE,
-                                s + k as f64 * 0.8,
-                                side * (edge + 2.5),
-                                std::f64::consts::FRAC_PI_2,
-                            );
-                        }
-                    }
-                }
-                // Wheelie bins against the facades.
-                for side in [-1.0, 1.0] {
-                    let edge = if side > 0.0 { le } else { -re };
-                    for s in every(srng, 15.0) {
-                        if srng.random::<f64>() < 0.5 {
-                            let yaw = std::f64::consts::FRAC_PI_2 * side;
-                            b.parked(srng, agents::PUSHABLE, s, side * (edge + 3.1), yaw);
-                        }
-                    }
-                }
-                if srng.random::<f64>() < 0.3 {
-                    let a = uniform(srng, s0 + 100.0, (s1 - 200.0).max(s0 + 100.0));
-                    let len = uniform(srng, 40.0, 100.0);
-                    b.construction(srng, a, len, &lanes, 1.0, false);
-                }
-            }
-        }
-        Area::Terminal => {
-            // Side A (left): container stacks; side B (right): parked trailers, then a warehouse.
-            let side_a = if rng.random::<bool>() { 1.0 } else { -1.0 };
-            let (edge_a, edge_b) = if side_a > 0.0 { (le, -re) } else { (-re, le) };
-            if structures {
-                let mut row_d = edge_a + 3.0;
-                let mut first = true;
-                while row_d < edge_a + 45.0 {
-                    let mut s = s0;
-                    while s < s1 {
-                        let n = rng.random_range(1..=4) as f64;
-                        if rng.random::<f64>() < 0.85 * density.min(1.0) {
-                            b.put(
-                                s + 6.1,
-                                side_a * (row_d + 1.22),
-                                0.0,
-                                [6.1, 1.22, 1.295 * n],
-                                0.0,
-                                materials::CONTAINER,
-                            );
-                        }
-                        s += 12.2 + uniform(rng, 0.3, 3.0);
-                    }
-                    if first {
-                        b.out.reflectors.push(Reflector {
-                            d: side_a * row_d,
-                            s0,
-                            s1,
-                        });
-                        first = false;
-                    }
-                    row_d += 2.44
-                        + if rng.random::<f64>() < 0.5 {
-                            0.3
-                        } else {
-                            uniform(rng, 6.0, 12.0)
-                        };
-                }
-                let wd = edge_b + 22.0;
-                let mut s = s0;
-                while s < s1 {
-                    let len = uniform(rng, 60.0, 120.0);
-                    b.put(
-                        s + len / 2.0,
-                        -side_a * (wd + 15.0),
-                        0.0,
-                        [len / 2.0, 15.0, uniform(rng, 8.0, 14.0) / 2.0],
-                        0.0,
-                        materials::BUILDING,
-                    );
-                    s += len + uniform(rng, 10.0, 30.0);
-                }
-                b.out.reflectors.push(Reflector {
-                    d: -side_a * wd,
-                    s0,
-                    s1,
-                });
-                for s in every(rng, 80.0) {
-                    b.pole(s, -side_a * (edge_b + 1.0), 20.0, 0.3);
-                }
-                b.fence(side_a * (edge_a + 1.5), s0, s1);
-            }
-            if static_agents {
-                let mut s = s0;
-                while s < s1 {
-                    if srng.random::<f64>() < 0.25 {
-                        let d = -side_a * (edge_b + 1.5 + 6.8);
-                        b.parked(srng, agents::TRAILER, s, d, std::f64::consts::FRAC_PI_2);
-                    }
-                    s += uniform(srng, 3.4, 4.5);
-                }
-                for s in every(srng, 90.0) {
-                    b.sign(srng, s, -side_a * (edge_b + 0.5), -side_a);
-                }
-                // Dollies and trolleys left beside the container rows.
-                for _ in 0..poisson(srng, 6.0) {
-                    let s = uniform(srng, s0, s1);
-                    let yaw = uniform(srng, 0.0, std::f64::consts::TAU);
-                    let wlh = [
-                        uniform(srng, 0.8, 1.2),
-                        uniform(srng, 1.2, 2.0),
-                        uniform(srng, 0.4, 1.2),
-                    ];
-                    b.parked_as(srng, agents::PUSHABLE, wlh, s, side_a * (edge_a - 1.0), yaw);
-                }
-                for _ in 0..poisson(srng, 8.0) {
-                    let s = uniform(srng, s0, s1);
-                    b.static_actor(
-                        agents::CONE,
-                        s,
-                        side_a * (edge_a + 1.0),
-                        1.0,
-                        jitter(srng, agents::CONE),
-                        0.0,
-                        false,
-                    );
-                }
-            }
-        }
+    match p.area {
+        Area::Highway => b.highway(rng, srng),
+        Area::Rural => b.rural(rng, srng),
+        Area::City => b.city(rng, srng),
+        Area::Terminal => b.terminal(rng, srng),
     }
     b.out
 }

@@ -123,9 +123,9 @@ impl LidarSweep<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::agents::RoadMotion;
     use crate::synth::ego::Ego;
     use crate::synth::layout::Area;
+    use crate::synth::motion::RoadMotion;
     use crate::synth::preset::default_lidars;
     use crate::synth::raycast::{Occluders, Solid};
     use crate::synth::road::{Ground, Lanes, Road};

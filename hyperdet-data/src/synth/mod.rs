@@ -15,22 +15,25 @@
 //! | background dominates radar | guard rails, poles, signs, vegetation, buildings, containers (`layout.rs`) |
 //!
 //! Layout: [`preset`] (what to simulate), [`road`] (centreline, lanes, ground), [`layout`] (area
-//! types and the static world), [`agents`] and [`traffic`] (annotated objects and their motion),
-//! [`ego`] (truck and trailer), [`raycast`] (solids, grids, occlusion), [`radar`], [`lidar`],
-//! [`annotate`] (boxes, visibility, attributes, ego motion), [`scene`] (one scene's timelines,
-//! readings and tables), and here the whole dataset: scenes in parallel, written to a staging
-//! directory that is renamed into place at the end (a killed run never leaves something that
-//! looks like a complete dataset).
+//! types and the static world), [`motion`] (closed-form road motion, kinematic state),
+//! [`agents`] and [`traffic`] (annotated objects and their motion), [`ego`] (truck and
+//! trailer), [`calibration`] (the sensor mounts as written), [`raycast`] (solids, grids,
+//! occlusion), [`radar`], [`lidar`], [`annotate`] (boxes, visibility, attributes, ego motion),
+//! [`scene`] (one scene's timelines, readings and tables), and here the whole dataset: scenes in
+//! parallel, written to a staging directory that is renamed into place at the end (a killed run
+//! never leaves something that looks like a complete dataset).
 //!
 //! Deterministic in (seed, scene index): scene `i` is the same whatever the number of scenes,
 //! the thread count or the order in which readings run.
 
 pub mod agents;
 pub mod annotate;
+pub mod calibration;
 pub mod ego;
 pub mod layout;
 pub mod lidar;
 pub mod materials;
+pub mod motion;
 pub mod preset;
 pub mod radar;
 pub mod raycast;
@@ -256,7 +259,7 @@ fn write_all(
     world_of: &(dyn Fn(usize) -> World + Sync),
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Summary, SynthError> {
-    let cal = scene::calibrations(preset);
+    let cal = calibration::calibrations(preset);
     for c in &cal {
         for folder in ["samples", "sweeps"] {
             let d = root.join(folder).join(&c.channel);
@@ -359,7 +362,7 @@ pub fn static_tables(preset: &Preset) -> Tables {
             index: Some(i as i64),
         });
     }
-    for c in scene::calibrations(preset) {
+    for c in calibration::calibrations(preset) {
         t.sensor.push(Sensor {
             token: make_token(&["sensor", &c.channel]),
             channel: c.channel.clone(),

@@ -421,33 +421,14 @@ impl Preset {
 
     /// Checks every value; the error names the key.
     pub fn validate(&self) -> Result<(), PresetError> {
-        let err = |key: &str, reason: String| {
-            Err(PresetError {
-                key: key.into(),
-                reason,
-            })
-        };
-        let pos = |key: &str, v: f64| -> Result<(), PresetError> {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                err(key, format!("must be a positive number, got {v}"))
-            }
-        };
-        let nonneg = |key: &str, v: f64| -> Result<(), PresetError> {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                err(key, format!("must be a non-negative number, got {v}"))
-            }
-        };
-        let unit = |key: &str, v: f64| -> Result<(), PresetError> {
-            if v.is_finite() && (0.0..=1.0).contains(&v) {
-                Ok(())
-            } else {
-                err(key, format!("must lie in [0, 1], got {v}"))
-            }
-        };
+        self.validate_run()?;
+        self.validate_world()?;
+        self.validate_radar()?;
+        self.validate_lidar()
+    }
+
+    /// The dataset's extent: scenes, keyframes and their rate, version, split.
+    fn validate_run(&self) -> Result<(), PresetError> {
         if self.scenes == 0 || self.scenes > 100_000 {
             return err(
                 "scenes",
@@ -484,7 +465,11 @@ impl Preset {
             );
         }
         unit("val_fraction", self.val_fraction)?;
+        Ok(())
+    }
 
+    /// The world (areas, densities, road and ground) and the ego's speed.
+    fn validate_world(&self) -> Result<(), PresetError> {
         let w = &self.world;
         let a = &w.area_weights;
         for (k, v) in [
@@ -537,7 +522,11 @@ impl Preset {
                 format!("must be at most 10, got {}", self.ego.speed_variation_mps),
             );
         }
+        Ok(())
+    }
 
+    /// The radars: rate, mounts and phases, field of view, detection and noise model.
+    fn validate_radar(&self) -> Result<(), PresetError> {
         let r = &self.radar;
         pos("radar.rate_hz", r.rate_hz)?;
         if r.rate_hz > 100.0 {
@@ -644,7 +633,11 @@ impl Preset {
             return err("radar.ground_clutter_rcs_dbsm", "must be finite".into());
         }
         unit("radar.ghost_probability", r.ghost_probability)?;
+        Ok(())
+    }
 
+    /// The LiDARs: rate, mounts (the reference channel among them), beams and columns.
+    fn validate_lidar(&self) -> Result<(), PresetError> {
         let l = &self.lidar;
         pos("lidar.rate_hz", l.rate_hz)?;
         if l.rate_hz > 100.0 || l.rate_hz < self.keyframe_hz {
@@ -732,6 +725,37 @@ impl Preset {
             );
         }
         Ok(())
+    }
+}
+
+fn err(key: &str, reason: String) -> Result<(), PresetError> {
+    Err(PresetError {
+        key: key.into(),
+        reason,
+    })
+}
+
+fn pos(key: &str, v: f64) -> Result<(), PresetError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        err(key, format!("must be a positive number, got {v}"))
+    }
+}
+
+fn nonneg(key: &str, v: f64) -> Result<(), PresetError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        err(key, format!("must be a non-negative number, got {v}"))
+    }
+}
+
+fn unit(key: &str, v: f64) -> Result<(), PresetError> {
+    if v.is_finite() && (0.0..=1.0).contains(&v) {
+        Ok(())
+    } else {
+        err(key, format!("must lie in [0, 1], got {v}"))
     }
 }
 

@@ -34,8 +34,8 @@
 //! Doppler; the tangential part of `vrel` is zero.
 
 use super::World;
-use super::agents::ActorState;
 use super::layout::Reflector;
+use super::motion::ActorState;
 use super::preset::{RadarConfig, RadarMount};
 use super::raycast::{Occluders, Solid, SolidRef};
 use super::sampling::{normal, poisson, stream, uniform};
@@ -587,9 +587,10 @@ impl RadarSweep<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::agents::{self, Actor, Motion, RoadMotion};
+    use crate::synth::agents::{self, Actor, Motion};
     use crate::synth::ego::Ego;
     use crate::synth::layout::Area;
+    use crate::synth::motion::RoadMotion;
     use crate::synth::preset::default_radars;
     use crate::synth::road::{Ground, Lanes, Road};
     use crate::synth::sampling::stream;

@@ -16,6 +16,7 @@
 //! nothing else on the line of sight, binned into the four TruckScenes levels.
 
 use super::annotate::{self, KeyBox};
+use super::calibration::{Calibration, calibrations};
 use super::lidar::{LidarSweep, ray_directions};
 use super::preset::Preset;
 use super::radar::RadarSweep;
@@ -23,7 +24,7 @@ use super::raycast::Occluders;
 use super::sampling::stream;
 use super::{SynthError, World};
 use crate::box_index::BoxIndex;
-use crate::geometry::{Pose, pose_from, quat_to_wxyz, yaw_quat};
+use crate::geometry::{pose_from, quat_to_wxyz};
 use crate::pcd::{DataEncoding, RadarCloud, encode_pcd};
 use crate::truckscenes::tables::*;
 use crate::truckscenes::writer::make_token;
@@ -52,43 +53,6 @@ pub fn scene_origin(scene: usize) -> [f64; 3] {
         ORIGIN[1] + 5_000.0 * (scene / 40 % 40) as f64,
         ORIGIN[2],
     ]
-}
-
-/// A sensor's calibration as written (ego body frame).
-#[derive(Debug, Clone)]
-pub struct Calibration {
-    pub channel: String,
-    pub modality: &'static str,
-    pub translation: [f64; 3],
-    pub rotation: [f64; 4],
-}
-
-impl Calibration {
-    /// The calibration pose, built from the written arrays.
-    pub fn ego_from_sensor(&self) -> Pose {
-        pose_from(self.translation, self.rotation)
-    }
-}
-
-/// Calibrations of every sensor of a preset: radars first, then LiDARs.
-pub fn calibrations(p: &Preset) -> Vec<Calibration> {
-    let c = |channel: &str, modality, x: f64, y: f64, z: f64, yaw_deg: f64| Calibration {
-        channel: channel.into(),
-        modality,
-        translation: [x, y, z],
-        rotation: quat_to_wxyz(&yaw_quat(yaw_deg.to_radians())),
-    };
-    p.radar
-        .sensors
-        .iter()
-        .map(|m| c(&m.channel, "radar", m.x, m.y, m.z, m.yaw_deg))
-        .chain(
-            p.lidar
-                .sensors
-                .iter()
-                .map(|m| c(&m.channel, "lidar", m.x, m.y, m.z, m.yaw_deg)),
-        )
-        .collect()
 }
 
 /// Token helper: every token of a scene is derived from (seed, scene, parts).
@@ -286,11 +250,67 @@ pub fn simulate(
     let sample_tokens: Vec<String> = (0..n_key)
         .map(|k| tok.get(&["sample", &k.to_string()]))
         .collect();
+    let keys = SceneKeys {
+        tok: &tok,
+        t0,
+        sample_off: &sample_off,
+        sample_tokens: &sample_tokens,
+    };
+    let name = sample_rows(&keys, preset, scene, world, &mut t);
+    let counts = reading_rows(&keys, &cal, &lines, (&jobs, &outs), &keyboxes, &mut t);
+    ego_motion_rows(&keys, world, &mut t);
+    annotation_rows(&keys, world, &keyboxes, &counts, &mut t);
+    let PointCounts {
+        radar_points,
+        lidar_points,
+        bytes,
+        ..
+    } = counts;
+    Ok(SceneOutput {
+        tables: t,
+        name,
+        area: world.area.tag(),
+        radar_points,
+        lidar_points,
+        bytes,
+    })
+}
+
+/// The tokens and times of one scene that its table rows share.
+struct SceneKeys<'a> {
+    tok: &'a Tokens,
+    /// Scene start, us.
+    t0: i64,
+    /// Per keyframe: its offset from `t0` (us) and its sample token.
+    sample_off: &'a [i64],
+    sample_tokens: &'a [String],
+}
+
+/// The points of a scene's readings: per keyframe box, the points of the keyframe readings
+/// inside it (radar, LiDAR), and the totals of every reading.
+struct PointCounts {
+    radar: Vec<Vec<usize>>,
+    lidar: Vec<Vec<usize>>,
+    radar_points: u64,
+    lidar_points: u64,
+    bytes: u64,
+}
+
+/// The scene's samples (linked in time order) and its scene row; returns the scene's name.
+fn sample_rows(
+    keys: &SceneKeys,
+    preset: &Preset,
+    scene: usize,
+    world: &World,
+    t: &mut Tables,
+) -> String {
+    let (tok, sample_tokens) = (keys.tok, keys.sample_tokens);
+    let n_key = sample_tokens.len();
     let scene_token = tok.get(&["scene"]);
     for k in 0..n_key {
         t.sample.push(Sample {
             token: sample_tokens[k].clone(),
-            timestamp: t0 + sample_off[k],
+            timestamp: keys.t0 + keys.sample_off[k],
             scene_token: scene_token.clone(),
             prev: if k > 0 {
                 sample_tokens[k - 1].clone()
@@ -321,7 +341,22 @@ pub fn simulate(
         last_sample_token: sample_tokens[n_key - 1].clone(),
         weather_annotation_token: None,
     });
+    name
+}
 
+/// The sample_data and ego_pose rows of every reading (`jobs` and their outputs, in timeline
+/// order), and the points they gave.
+fn reading_rows(
+    keys: &SceneKeys,
+    cal: &[Calibration],
+    lines: &[(Vec<i64>, Vec<usize>)],
+    (jobs, outs): (&[Job], &[JobOut]),
+    keyboxes: &[Vec<KeyBox>],
+    t: &mut Tables,
+) -> PointCounts {
+    let (tok, t0) = (keys.tok, keys.t0);
+    let (sample_off, sample_tokens) = (keys.sample_off, keys.sample_tokens);
+    let n_key = sample_tokens.len();
     let mut radar_counts = vec![vec![0usize; 0]; n_key];
     let mut lidar_counts = vec![vec![0usize; 0]; n_key];
     for k in 0..n_key {
@@ -332,7 +367,7 @@ pub fn simulate(
     let mut job_at = 0usize;
     for (si, (times, keys)) in lines.iter().enumerate() {
         let c = &cal[si];
-        let is_radar = si < n_radar;
+        let is_radar = c.modality == "radar";
         let sd_tok: Vec<String> = (0..times.len())
             .map(|i| tok.get(&["sd", &c.channel, &i.to_string()]))
             .collect();
@@ -398,8 +433,18 @@ pub fn simulate(
             });
         }
     }
+    PointCounts {
+        radar: radar_counts,
+        lidar: lidar_counts,
+        radar_points,
+        lidar_points,
+        bytes,
+    }
+}
 
-    // Ego motion at 100 Hz over the scene.
+/// Ego motion (chassis and cabin) at 100 Hz over the scene.
+fn ego_motion_rows(keys: &SceneKeys, world: &World, t: &mut Tables) {
+    let (tok, t0) = (keys.tok, keys.t0);
     let end = (world.duration * 1e6).round() as i64;
     let mut off = 0;
     while off <= end {
@@ -416,8 +461,19 @@ pub fn simulate(
         });
         off += 10_000;
     }
+}
 
-    // Annotations of the boxes with at least one point; instances link them in time order.
+/// Annotations of the boxes with at least one point; instances link them in time order.
+fn annotation_rows(
+    keys: &SceneKeys,
+    world: &World,
+    keyboxes: &[Vec<KeyBox>],
+    counts: &PointCounts,
+    t: &mut Tables,
+) {
+    let (tok, sample_tokens) = (keys.tok, keys.sample_tokens);
+    let n_key = sample_tokens.len();
+    let (radar_counts, lidar_counts) = (&counts.radar, &counts.lidar);
     let mut per_actor: std::collections::BTreeMap<usize, Vec<(usize, usize)>> = Default::default();
     for k in 0..n_key {
         for (j, b) in keyboxes[k].iter().enumerate() {
@@ -470,14 +526,6 @@ pub fn simulate(
             });
         }
     }
-    Ok(SceneOutput {
-        tables: t,
-        name,
-        area: world.area.tag(),
-        radar_points,
-        lidar_points,
-        bytes,
-    })
 }
 
 /// `samples/<CH>/<CH>_<ts>.pcd` for keyframe data, `sweeps/...` otherwise.

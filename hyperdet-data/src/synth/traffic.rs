@@ -6,8 +6,9 @@
 //! safe gap apart, so they do not run into each other over a scene; a lane change is kept only
 //! if the target lane stays clear around the vehicle for the whole manoeuvre and after it.
 
-use super::agents::{self, Actor, ClassSpec, LaneChange, Motion, RoadMotion};
+use super::agents::{self, Actor, ClassSpec, Motion};
 use super::layout::{AreaParams, jitter};
+use super::motion::{LaneChange, RoadMotion};
 use super::sampling::{poisson, uniform};
 use rand::Rng;
 

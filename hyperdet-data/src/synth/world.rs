@@ -2,9 +2,10 @@
 //! ray-casting grid), mirror lines for multipath, and every annotated agent. Built from
 //! `(seed, scene index)` alone, or by hand in tests.
 
-use super::agents::{self, Actor, ActorState, Motion, RoadMotion};
+use super::agents::{self, Actor, Motion};
 use super::ego::Ego;
 use super::layout::{self, Area, Reflector};
+use super::motion::{ActorState, RoadMotion};
 use super::preset::Preset;
 use super::raycast::{BevGrid, Solid};
 use super::road::{Ground, Road};
@@ -103,14 +104,16 @@ impl World {
         let lay = layout::build(
             &mut rng,
             &mut srng,
-            area,
-            &road,
-            &ground,
-            s0,
-            s1,
-            w.structure_density,
-            w.structures,
-            w.agents,
+            &layout::Placement {
+                area,
+                road: &road,
+                ground: &ground,
+                s0,
+                s1,
+                density: w.structure_density,
+                structures: w.structures,
+                static_agents: w.agents,
+            },
         );
         let mut actors = Vec::new();
         if preset.ego.trailer {

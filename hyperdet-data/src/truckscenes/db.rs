@@ -260,266 +260,141 @@ impl TruckScenesDb {
 
     /// Every token reference resolves (empty `prev`/`next` and visibility are allowed).
     fn check_references(&self) -> Result<(), DatasetError> {
-        let t = &self.tables;
-        let ix = &self.index;
-        fn chk(
-            table: &'static str,
-            token: &str,
-            field: &'static str,
-            target: &'static str,
-            map: &TokenMap,
-            value: &str,
-            may_be_empty: bool,
-        ) -> Result<(), DatasetError> {
-            chk_near(table, token, field, target, map, value, may_be_empty, None)
-        }
-        /// [`chk`], first comparing with `near`: a token of the target table, or a value
-        /// already checked (the previous row's, say), which resolves most references without a
-        /// hash lookup (rows are usually written in chain order).
-        #[allow(clippy::too_many_arguments)]
-        fn chk_near(
-            table: &'static str,
-            token: &str,
-            field: &'static str,
-            target: &'static str,
-            map: &TokenMap,
-            value: &str,
-            may_be_empty: bool,
-            near: Option<&str>,
-        ) -> Result<(), DatasetError> {
-            if (may_be_empty && value.is_empty()) || near == Some(value) || map.contains_key(value)
-            {
-                Ok(())
-            } else {
-                Err(DatasetError::DanglingToken {
-                    table,
-                    token: token.into(),
-                    field,
-                    target,
-                    missing: value.into(),
-                })
-            }
-        }
+        self.check_scene_refs()?;
+        self.check_sample_refs()?;
+        self.check_sample_data_refs()?;
+        self.check_calibrated_sensor_refs()?;
+        self.check_annotation_refs()?;
+        self.check_instance_refs()
+    }
+
+    fn check_scene_refs(&self) -> Result<(), DatasetError> {
+        let (t, ix) = (&self.tables, &self.index);
         for r in &t.scene {
-            chk(
-                "scene",
-                &r.token,
-                "first_sample_token",
-                "sample",
-                &ix.sample,
-                &r.first_sample_token,
-                false,
-            )?;
-            chk(
-                "scene",
-                &r.token,
-                "last_sample_token",
-                "sample",
-                &ix.sample,
-                &r.last_sample_token,
-                false,
-            )?;
+            let at = |field, target| Ref::new("scene", &r.token, field, target);
+            at("first_sample_token", "sample").required(&ix.sample, &r.first_sample_token, None)?;
+            at("last_sample_token", "sample").required(&ix.sample, &r.last_sample_token, None)?;
             if let Some(w) = &r.weather_annotation_token
                 && !t.weather_annotation.is_empty()
             {
-                chk(
-                    "scene",
-                    &r.token,
-                    "weather_annotation_token",
-                    "weather_annotation",
+                at("weather_annotation_token", "weather_annotation").optional(
                     &ix.weather_annotation,
                     w,
-                    true,
+                    None,
                 )?;
             }
         }
-        // Row `i`'s neighbours in its own table, and the previous row (already checked).
-        fn token_at<T>(rows: &[T], i: Option<usize>, token: impl Fn(&T) -> &str) -> Option<&str> {
-            i.and_then(|i| rows.get(i)).map(token)
-        }
+        Ok(())
+    }
+
+    fn check_sample_refs(&self) -> Result<(), DatasetError> {
+        let (t, ix) = (&self.tables, &self.index);
         for (i, r) in t.sample.iter().enumerate() {
             let prev_row = i.checked_sub(1);
-            chk_near(
-                "sample",
-                &r.token,
-                "scene_token",
-                "scene",
+            let at = |field, target| Ref::new("sample", &r.token, field, target);
+            at("scene_token", "scene").required(
                 &ix.scene,
                 &r.scene_token,
-                false,
                 token_at(&t.sample, prev_row, |p| &p.scene_token),
             )?;
-            chk_near(
-                "sample",
-                &r.token,
-                "prev",
-                "sample",
+            at("prev", "sample").optional(
                 &ix.sample,
                 &r.prev,
-                true,
                 token_at(&t.sample, prev_row, |p| &p.token),
             )?;
-            chk_near(
-                "sample",
-                &r.token,
-                "next",
-                "sample",
+            at("next", "sample").optional(
                 &ix.sample,
                 &r.next,
-                true,
                 token_at(&t.sample, Some(i + 1), |p| &p.token),
             )?;
         }
+        Ok(())
+    }
+
+    fn check_sample_data_refs(&self) -> Result<(), DatasetError> {
+        let (t, ix) = (&self.tables, &self.index);
         for (i, r) in t.sample_data.iter().enumerate() {
             let prev_row = i.checked_sub(1);
-            chk_near(
-                "sample_data",
-                &r.token,
-                "sample_token",
-                "sample",
+            let at = |field, target| Ref::new("sample_data", &r.token, field, target);
+            at("sample_token", "sample").required(
                 &ix.sample,
                 &r.sample_token,
-                false,
                 token_at(&t.sample_data, prev_row, |p| &p.sample_token),
             )?;
-            chk_near(
-                "sample_data",
-                &r.token,
-                "ego_pose_token",
-                "ego_pose",
+            at("ego_pose_token", "ego_pose").required(
                 &ix.ego_pose,
                 &r.ego_pose_token,
-                false,
                 token_at(&t.ego_pose, Some(i), |p| &p.token),
             )?;
-            chk_near(
-                "sample_data",
-                &r.token,
-                "calibrated_sensor_token",
-                "calibrated_sensor",
+            at("calibrated_sensor_token", "calibrated_sensor").required(
                 &ix.calibrated_sensor,
                 &r.calibrated_sensor_token,
-                false,
                 token_at(&t.sample_data, prev_row, |p| &p.calibrated_sensor_token),
             )?;
-            chk_near(
-                "sample_data",
-                &r.token,
-                "prev",
-                "sample_data",
+            at("prev", "sample_data").optional(
                 &ix.sample_data,
                 &r.prev,
-                true,
                 token_at(&t.sample_data, prev_row, |p| &p.token),
             )?;
-            chk_near(
-                "sample_data",
-                &r.token,
-                "next",
-                "sample_data",
+            at("next", "sample_data").optional(
                 &ix.sample_data,
                 &r.next,
-                true,
                 token_at(&t.sample_data, Some(i + 1), |p| &p.token),
             )?;
         }
+        Ok(())
+    }
+
+    fn check_calibrated_sensor_refs(&self) -> Result<(), DatasetError> {
+        let (t, ix) = (&self.tables, &self.index);
         for r in &t.calibrated_sensor {
-            chk(
-                "calibrated_sensor",
-                &r.token,
-                "sensor_token",
-                "sensor",
+            Ref::new("calibrated_sensor", &r.token, "sensor_token", "sensor").required(
                 &ix.sensor,
                 &r.sensor_token,
-                false,
+                None,
             )?;
         }
+        Ok(())
+    }
+
+    fn check_annotation_refs(&self) -> Result<(), DatasetError> {
+        let (t, ix) = (&self.tables, &self.index);
         for (i, r) in t.sample_annotation.iter().enumerate() {
-            chk_near(
-                "sample_annotation",
-                &r.token,
-                "sample_token",
-                "sample",
+            let at = |field, target| Ref::new("sample_annotation", &r.token, field, target);
+            at("sample_token", "sample").required(
                 &ix.sample,
                 &r.sample_token,
-                false,
                 token_at(&t.sample_annotation, i.checked_sub(1), |p| &p.sample_token),
             )?;
-            chk(
-                "sample_annotation",
-                &r.token,
-                "instance_token",
-                "instance",
-                &ix.instance,
-                &r.instance_token,
-                false,
-            )?;
-            chk(
-                "sample_annotation",
-                &r.token,
-                "visibility_token",
-                "visibility",
+            at("instance_token", "instance").required(&ix.instance, &r.instance_token, None)?;
+            at("visibility_token", "visibility").optional(
                 &ix.visibility,
                 &r.visibility_token,
-                true,
+                None,
             )?;
             for a in &r.attribute_tokens {
-                chk(
-                    "sample_annotation",
-                    &r.token,
-                    "attribute_tokens",
-                    "attribute",
-                    &ix.attribute,
-                    a,
-                    false,
-                )?;
+                at("attribute_tokens", "attribute").required(&ix.attribute, a, None)?;
             }
-            chk(
-                "sample_annotation",
-                &r.token,
-                "prev",
-                "sample_annotation",
-                &ix.sample_annotation,
-                &r.prev,
-                true,
-            )?;
-            chk(
-                "sample_annotation",
-                &r.token,
-                "next",
-                "sample_annotation",
-                &ix.sample_annotation,
-                &r.next,
-                true,
-            )?;
+            at("prev", "sample_annotation").optional(&ix.sample_annotation, &r.prev, None)?;
+            at("next", "sample_annotation").optional(&ix.sample_annotation, &r.next, None)?;
         }
+        Ok(())
+    }
+
+    fn check_instance_refs(&self) -> Result<(), DatasetError> {
+        let (t, ix) = (&self.tables, &self.index);
         for r in &t.instance {
-            chk(
-                "instance",
-                &r.token,
-                "category_token",
-                "category",
-                &ix.category,
-                &r.category_token,
-                false,
-            )?;
-            chk(
-                "instance",
-                &r.token,
-                "first_annotation_token",
-                "sample_annotation",
+            let at = |field, target| Ref::new("instance", &r.token, field, target);
+            at("category_token", "category").required(&ix.category, &r.category_token, None)?;
+            at("first_annotation_token", "sample_annotation").required(
                 &ix.sample_annotation,
                 &r.first_annotation_token,
-                false,
+                None,
             )?;
-            chk(
-                "instance",
-                &r.token,
-                "last_annotation_token",
-                "sample_annotation",
+            at("last_annotation_token", "sample_annotation").required(
                 &ix.sample_annotation,
                 &r.last_annotation_token,
-                false,
+                None,
             )?;
         }
         Ok(())
@@ -648,6 +523,66 @@ fn build_index(t: &Tables) -> Result<TokenIndex, DatasetError> {
         visibility: index_of("visibility", &t.visibility, |r| &r.token)?,
         weather_annotation: index_of("weather_annotation", &t.weather_annotation, |r| &r.token)?,
     })
+}
+
+/// One token reference: row `token` of `table` names, in `field`, a row of `target`.
+struct Ref<'a> {
+    table: &'static str,
+    token: &'a str,
+    field: &'static str,
+    target: &'static str,
+}
+
+impl<'a> Ref<'a> {
+    fn new(table: &'static str, token: &'a str, field: &'static str, target: &'static str) -> Self {
+        Self {
+            table,
+            token,
+            field,
+            target,
+        }
+    }
+
+    /// `value` must be a token of `map`. `near` is compared first: a token of the target
+    /// table, or a value already checked (the previous row's, say), which resolves most
+    /// references without a hash lookup (rows are usually written in chain order).
+    fn required(
+        &self,
+        map: &TokenMap,
+        value: &str,
+        near: Option<&str>,
+    ) -> Result<(), DatasetError> {
+        if near == Some(value) || map.contains_key(value) {
+            Ok(())
+        } else {
+            Err(DatasetError::DanglingToken {
+                table: self.table,
+                token: self.token.into(),
+                field: self.field,
+                target: self.target,
+                missing: value.into(),
+            })
+        }
+    }
+
+    /// [`Ref::required`], or empty.
+    fn optional(
+        &self,
+        map: &TokenMap,
+        value: &str,
+        near: Option<&str>,
+    ) -> Result<(), DatasetError> {
+        if value.is_empty() {
+            Ok(())
+        } else {
+            self.required(map, value, near)
+        }
+    }
+}
+
+/// Row `i`'s token in `rows` (a neighbour in its own table, or the previous row).
+fn token_at<T>(rows: &[T], i: Option<usize>, token: impl Fn(&T) -> &str) -> Option<&str> {
+    i.and_then(|i| rows.get(i)).map(token)
 }
 
 #[cfg(test)]

@@ -5,8 +5,9 @@
 //! Doppler is reprojected onto its new line of sight from the same radar:
 //! `v_d' = v_d (u' . u)`, `u = (x - s)/|x - s|`, `u' = (x' - s')/|x' - s'|`; RCS is kept.
 
+use super::bev_overlap;
 use super::gt_database::{GtDatabase, GtObject, from_box, rotate_z};
-use super::{DetSample, GtBox, bev_overlap};
+use crate::sample::{DetSample, GtBox};
 use hyperdet_data::cloud::{HyperPoint, SweepInfo};
 use hyperdet_data::geometry::{Box3, Pose};
 use rand::Rng;

@@ -5,7 +5,7 @@
 //! so `v_d` is scaled by the same factor. Each keeps the static-Doppler identity
 //! `v_d = -u . v_s` of every static return.
 
-use super::DetSample;
+use crate::sample::DetSample;
 use hyperdet_data::geometry::Pose;
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 

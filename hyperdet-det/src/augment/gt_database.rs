@@ -2,7 +2,7 @@
 //! own frame together with each point's source-sensor position (also in the box frame), so an
 //! object can be pasted elsewhere and its Doppler reprojected (ALGORITHMS.md section 6).
 
-use super::{DetSample, GtBox};
+use crate::sample::{DetSample, GtBox};
 use hyperdet_data::cloud::Origin;
 use hyperdet_data::geometry::Box3;
 

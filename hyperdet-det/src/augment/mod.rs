@@ -2,30 +2,13 @@
 //! a ground-truth database of radar objects ([`gt_database`]), copy-paste with relocation and
 //! Doppler reprojection ([`copy_paste`]), and global flip / rotation / scaling that keep the
 //! point features, the boxes, their velocities and the sensor positions consistent
-//! ([`global`]).
+//! ([`global`]). The sample itself is [`crate::sample`]'s.
 
 pub mod copy_paste;
 pub mod global;
 pub mod gt_database;
 
-use hyperdet_data::cloud::HyperCloud;
 use hyperdet_data::geometry::Box3;
-
-/// A ground-truth box of a training sample, keyframe ego frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GtBox {
-    pub bbox: Box3,
-    /// Index into the training class list.
-    pub class: usize,
-}
-
-/// What a detector trains on: one keyframe's radar cloud and its boxes.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DetSample {
-    pub sample_token: String,
-    pub cloud: HyperCloud,
-    pub boxes: Vec<GtBox>,
-}
 
 /// Whether two boxes overlap in bird's-eye view (separating-axis test on the two rectangles;
 /// touching counts as overlapping).

@@ -23,7 +23,6 @@ mod numpy_compat;
 pub mod omnihd;
 mod ordered_map;
 pub mod submission;
-mod submission_fast;
 pub mod summary;
 pub mod truckscenes;
 

@@ -169,7 +169,7 @@ pub fn input_and_stages(
     device: &Device,
 ) -> Result<(ConvBnRelu, Vec<Stage>), SparseError> {
     let input = ConvBnRelu::new(
-        SparseConvConfig::submanifold(crate::voxel::POINT_FEATURES, channels[0], 3)
+        SparseConvConfig::submanifold(crate::sample::POINT_FEATURES, channels[0], 3)
             .with_indice_key(Some("subm1".into())),
         momentum,
         device,

@@ -104,6 +104,9 @@ pub struct CenterPoint {
     pub blocks: Vec<BevBlock>,
     pub shared: DenseCbr,
     pub heads: Vec<DenseGroupHead>,
+    /// `[h, w]` of the stride-8 BEV map the heads predict on.
+    #[module(skip)]
+    pub bev_shape: [usize; 2],
 }
 
 impl CenterPoint {
@@ -174,15 +177,11 @@ impl CenterPoint {
             blocks,
             shared,
             heads,
+            bev_shape: cfg.bev_shape()?,
         })
     }
 
-    pub fn forward(
-        &self,
-        cfg: &DetectorConfig,
-        voxels: &Voxels,
-        device: &Device,
-    ) -> Result<NetOutput, ModelError> {
+    pub fn forward(&self, voxels: &Voxels, device: &Device) -> Result<NetOutput, ModelError> {
         let x = input_tensor(voxels, device)?;
         let mut x = self.input.forward(&x)?;
         for s in &self.stages {
@@ -190,7 +189,7 @@ impl CenterPoint {
         }
         let x = self.conv_out.forward(&x)?;
         let [_, h, w] = x.spatial_shape();
-        let bev_shape = cfg.bev_shape()?;
+        let bev_shape = self.bev_shape;
         if [h, w] != bev_shape {
             return Err(ModelError::Config {
                 key: "grid".into(),

@@ -9,6 +9,10 @@
 //! truncated window around the centre cell; sparse: over the active cells with the positive at
 //! the cell nearest to the centre), [`DetectorNet::loss`] is focal + 0.25 L1, and [`decode`]
 //! turns outputs into boxes (top-K, score threshold, rotated NMS per head).
+//!
+//! Built the burn way: a serialisable [`DetectorConfig`] says what to build,
+//! [`DetectorConfig::init`] builds the [`DetectorNet`], whose [`Network`] is an enum with one
+//! variant per architecture.
 
 pub mod blocks;
 pub mod centerpoint;
@@ -27,8 +31,8 @@ pub use decode::{Detection, decode};
 pub use target::{HeadTargets, assign_targets};
 pub use voxelnext::VoxelNeXt;
 
-use crate::augment::GtBox;
 use crate::loss::{FocalLossConfig, heatmap_focal_loss_from_logits, l1_regression_loss};
+use crate::sample::{GtBox, PointFeatures};
 use crate::sparse::SparseError;
 use crate::voxel::{VoxelError, Voxels, voxelize};
 
@@ -82,50 +86,63 @@ pub struct Losses {
     pub loc: f64,
 }
 
-/// A detector of either architecture.
+/// The network of one architecture. A detector is one variant (burn's `Module` derive visits
+/// only the variant held, so checkpoints hold exactly its tensors); a third architecture is a
+/// third variant with its own `new(&DetectorConfig, &Device)` and `forward(&Voxels, &Device)`.
+#[derive(Module, Debug)]
+pub enum Network {
+    VoxelNeXt(VoxelNeXt),
+    CenterPoint(CenterPoint),
+}
+
+impl Network {
+    /// The heads' outputs on the BEV cells.
+    pub fn forward(&self, voxels: &Voxels, device: &Device) -> Result<NetOutput, ModelError> {
+        match self {
+            Self::VoxelNeXt(m) => m.forward(voxels, device),
+            Self::CenterPoint(m) => m.forward(voxels, device),
+        }
+    }
+}
+
+/// A built detector: its network and the configuration it was built from (the grid, targets,
+/// loss and decoding read it). Built by [`DetectorConfig::init`].
 #[derive(Module, Debug)]
 pub struct DetectorNet {
-    pub voxelnext: Option<VoxelNeXt>,
-    pub centerpoint: Option<CenterPoint>,
+    pub net: Network,
     #[module(skip)]
     pub config: DetectorConfig,
 }
 
-impl DetectorNet {
-    /// Builds the network with burn's initialisers (seed the device first for a
-    /// reproducible init).
-    pub fn new(config: &DetectorConfig, device: &Device) -> Result<Self, ModelError> {
-        config.validate()?;
-        let (voxelnext, centerpoint) = match config.arch {
-            Arch::VoxelNeXt => (Some(VoxelNeXt::new(config, device)?), None),
-            Arch::CenterPoint => (None, Some(CenterPoint::new(config, device)?)),
+impl DetectorConfig {
+    /// Checks the config ([`DetectorConfig::validate`]) and builds its detector with burn's
+    /// initialisers (seed the device first for a reproducible init).
+    pub fn init(&self, device: &Device) -> Result<DetectorNet, ModelError> {
+        self.validate()?;
+        let net = match self.arch {
+            Arch::VoxelNeXt => Network::VoxelNeXt(VoxelNeXt::new(self, device)?),
+            Arch::CenterPoint => Network::CenterPoint(CenterPoint::new(self, device)?),
         };
-        Ok(Self {
-            voxelnext,
-            centerpoint,
-            config: config.clone(),
+        Ok(DetectorNet {
+            net,
+            config: self.clone(),
         })
     }
+}
 
+impl DetectorNet {
     /// Training classes: the groups flattened (a [`GtBox::class`] indexes this list).
     pub fn classes(&self) -> Vec<String> {
         self.config.class_groups.iter().flatten().cloned().collect()
     }
 
     /// Voxelizes frames of `[x, y, z, rcs, v_d, dt]` points.
-    pub fn voxelize(&self, frames: &[&[[f32; 6]]]) -> Result<Voxels, ModelError> {
+    pub fn voxelize(&self, frames: &[&[PointFeatures]]) -> Result<Voxels, ModelError> {
         Ok(voxelize(&self.config.grid, frames)?)
     }
 
     pub fn forward(&self, voxels: &Voxels, device: &Device) -> Result<NetOutput, ModelError> {
-        match (&self.voxelnext, &self.centerpoint) {
-            (Some(m), _) => m.forward(&self.config, voxels, device),
-            (_, Some(m)) => m.forward(&self.config, voxels, device),
-            _ => Err(ModelError::Config {
-                key: "arch".into(),
-                why: "network has no layers".into(),
-            }),
-        }
+        self.net.forward(voxels, device)
     }
 
     /// Focal heatmap loss + `loc_weight` x weighted L1, summed over heads (OpenPCDet's

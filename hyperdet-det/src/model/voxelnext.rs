@@ -14,8 +14,9 @@ use burn::tensor::{Device, Tensor};
 use super::blocks::{ConvBnRelu, RowGroupHead, Stage, input_and_stages};
 use super::config::DetectorConfig;
 use super::{BevCells, HeadOutput, ModelError, NetOutput};
+use crate::sample::POINT_FEATURES;
 use crate::sparse::{ConvKind, Sites, SparseConvConfig, SparseTensor, merge_to_bev};
-use crate::voxel::{POINT_FEATURES, Voxels};
+use crate::voxel::Voxels;
 
 #[derive(Module, Debug)]
 pub struct VoxelNeXt {
@@ -24,6 +25,9 @@ pub struct VoxelNeXt {
     pub bev_conv: ConvBnRelu,
     pub shared: ConvBnRelu,
     pub heads: Vec<RowGroupHead>,
+    /// `[h, w]` of the stride-8 BEV map the heads predict on.
+    #[module(skip)]
+    pub bev_shape: [usize; 2],
 }
 
 impl VoxelNeXt {
@@ -59,15 +63,11 @@ impl VoxelNeXt {
             bev_conv,
             shared,
             heads,
+            bev_shape: cfg.bev_shape()?,
         })
     }
 
-    pub fn forward(
-        &self,
-        cfg: &DetectorConfig,
-        voxels: &Voxels,
-        device: &Device,
-    ) -> Result<NetOutput, ModelError> {
+    pub fn forward(&self, voxels: &Voxels, device: &Device) -> Result<NetOutput, ModelError> {
         let x = input_tensor(voxels, device)?;
         let mut x = self.input.forward(&x)?;
         let mut outs = Vec::with_capacity(6);
@@ -75,7 +75,7 @@ impl VoxelNeXt {
             x = s.forward(x)?;
             outs.push(x.clone());
         }
-        let bev_shape = cfg.bev_shape()?;
+        let bev_shape = self.bev_shape;
         let bev = merge_to_bev(&[(&outs[3], 1), (&outs[4], 2), (&outs[5], 4)], bev_shape)?;
         let bev = self.bev_conv.forward(&bev)?;
         let bev = self.shared.forward(&bev)?;

@@ -7,7 +7,7 @@ use hyperdet_data::cloud::{HyperCloud, Origin};
 use hyperdet_data::geometry::Pose;
 use hyperdet_data::refine::{RefineConfig, refine};
 use hyperdet_data::{Dataset, FrameOptions};
-use hyperdet_det::augment::{DetSample, GtBox};
+use hyperdet_det::sample::{DetSample, GtBox};
 use rayon::prelude::*;
 
 use super::config::{DataConfig, InputKind};
@@ -79,15 +79,5 @@ pub fn load_samples(
                 frame.global_from_ego,
             ))
         })
-        .collect()
-}
-
-/// The detector features of a sample's points (pseudo-radar points excluded).
-pub fn point_features(s: &DetSample) -> Vec<[f32; 6]> {
-    s.cloud
-        .points
-        .iter()
-        .filter(|p| p.origin != Origin::Pseudo)
-        .map(|p| [p.xyz[0], p.xyz[1], p.xyz[2], p.rcs, p.v_d, p.dt])
         .collect()
 }

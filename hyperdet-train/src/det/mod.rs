@@ -171,7 +171,7 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
     let mut points = Vec::new();
     let mut voxels_n = Vec::new();
     for s in &samples {
-        let f = data::point_features(s);
+        let f = s.point_features();
         points.push(f.len() as f64);
         for _ in 0..a.reps.max(1) {
             let t0 = Instant::now();

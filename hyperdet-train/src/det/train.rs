@@ -16,11 +16,11 @@ use hyperdet_data::geometry::{Pose, quat_to_wxyz, yaw_quat};
 use hyperdet_det::augment::copy_paste::copy_paste;
 use hyperdet_det::augment::global::{flip_y, rotate, scale};
 use hyperdet_det::augment::gt_database::GtDatabase;
-use hyperdet_det::augment::{DetSample, GtBox};
 use hyperdet_det::eval::{
     DetectionConfig, EvalBox, Meta, Submission, Summary, evaluate_truckscenes,
 };
 use hyperdet_det::model::{Detection, DetectorNet, decode};
+use hyperdet_det::sample::{DetSample, GtBox, PointFeatures};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -31,7 +31,7 @@ use std::time::Instant;
 
 use super::checkpoint::{self, Position};
 use super::config::ExperimentConfig;
-use super::data::{load_samples, point_features};
+use super::data::load_samples;
 use super::optim::{AdamState, step};
 
 static INIT_LOCK: Mutex<()> = Mutex::new(());
@@ -53,7 +53,7 @@ impl burn::module::ModuleVisitor for Touch {
 pub fn init_model(cfg: &ExperimentConfig, device: &Device) -> Result<DetectorNet> {
     let _g = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     device.seed(cfg.train.seed);
-    let model = DetectorNet::new(&cfg.model, device)?;
+    let model = cfg.model.init(device)?;
     model.visit(&mut Touch);
     Ok(model)
 }
@@ -306,8 +306,8 @@ pub fn train_step(
     total_steps: usize,
     device: &Device,
 ) -> Result<(DetectorNet, Option<StepLog>)> {
-    let feats: Vec<Vec<[f32; 6]>> = batch.iter().map(point_features).collect();
-    let refs: Vec<&[[f32; 6]]> = feats.iter().map(Vec::as_slice).collect();
+    let feats: Vec<Vec<PointFeatures>> = batch.iter().map(DetSample::point_features).collect();
+    let refs: Vec<&[PointFeatures]> = feats.iter().map(Vec::as_slice).collect();
     let voxels = model.voxelize(&refs)?;
     if voxels.is_empty() {
         state.step += 1;
@@ -405,8 +405,8 @@ pub fn detect_samples(
     let device = Device::flex();
     let mut out = Vec::with_capacity(samples.len());
     for chunk in samples.chunks(batch_size.max(1)) {
-        let feats: Vec<Vec<[f32; 6]>> = chunk.iter().map(point_features).collect();
-        let refs: Vec<&[[f32; 6]]> = feats.iter().map(Vec::as_slice).collect();
+        let feats: Vec<Vec<PointFeatures>> = chunk.iter().map(DetSample::point_features).collect();
+        let refs: Vec<&[PointFeatures]> = feats.iter().map(Vec::as_slice).collect();
         let voxels = model.voxelize(&refs)?;
         if voxels.is_empty() {
             out.extend(chunk.iter().map(|_| Vec::new()));

@@ -1,5 +1,5 @@
 //! A hand-written reader for the runs of submission members (`"<token>": [<box>, ...], ...`)
-//! that gives exactly what the serde reader of [`super::submission`] gives, about three times
+//! that gives exactly what the serde reader ([`super::serde_reader`]) gives, about three times
 //! faster: the known box schema is read straight into [`EvalBox`]es, and numbers are converted
 //! by a port of serde_json 1.0's own number parser (its default, without `float_roundtrip`:
 //! integer significand and a power-of-ten exponent, then one multiplication or division), so
@@ -12,13 +12,13 @@
 //! exactly the serde reader's. Handled: the fields of `RawBox` in any order, unknown fields
 //! with any value (skipped as serde ignores them), `null` numbers, and Python's `NaN` where a
 //! value goes (the caller's serde path reads `NaN` as `null`; see
-//! `submission::python_literals_to_json`). Not handled (so `None`): strings with escapes or
+//! `serde_reader::python_literals_to_json`). Not handled (so `None`): strings with escapes or
 //! control characters, duplicate fields, missing required fields, `Infinity`, values of the
 //! wrong type, nesting deeper than 64.
 
-use super::boxes::EvalBox;
-use super::error::EvalError;
-use super::submission::Converted;
+use super::super::boxes::EvalBox;
+use super::super::error::EvalError;
+use super::serde_reader::Converted;
 use std::sync::Arc;
 
 /// serde_json's `POW10` table, `1e0` ..= `1e308` (Rust literals, correctly rounded, as there).

@@ -81,6 +81,40 @@ pub fn gaussian_kernel(radius: usize) -> Vec<f64> {
     k
 }
 
+/// Visits the cells of the `(2r + 1)^2` kernel window of `radius` centred at cell
+/// `center = [x, y]` that lie on a `height x width` map: `visit(x, y, value)` with the kernel's
+/// value there (a centre outside the map visits the part that overlaps). The one walk of the
+/// window, shared by [`draw_gaussian`] and the dense target assignment.
+pub fn for_each_kernel_cell(
+    height: usize,
+    width: usize,
+    center: [i64; 2],
+    radius: usize,
+    mut visit: impl FnMut(usize, usize, f32),
+) {
+    let kernel = gaussian_kernel(radius);
+    let d = 2 * radius as i64 + 1;
+    let r = radius as i64;
+    let [cx, cy] = center;
+    for ky in 0..d {
+        let y = cy + ky - r;
+        if y < 0 || y >= height as i64 {
+            continue;
+        }
+        for kx in 0..d {
+            let x = cx + kx - r;
+            if x < 0 || x >= width as i64 {
+                continue;
+            }
+            visit(
+                x as usize,
+                y as usize,
+                kernel[(ky * d + kx) as usize] as f32,
+            );
+        }
+    }
+}
+
 /// Draws the kernel of `radius` centred at cell `center = [x, y]` into `heatmap` (row-major
 /// `height x width`) by element-wise max, clipped to the map (a centre outside draws the part
 /// that overlaps).
@@ -98,24 +132,10 @@ pub fn draw_gaussian(
             width,
         });
     }
-    let kernel = gaussian_kernel(radius);
-    let d = 2 * radius as i64 + 1;
-    let r = radius as i64;
-    let [cx, cy] = center;
-    for ky in 0..d {
-        let y = cy + ky - r;
-        if y < 0 || y >= height as i64 {
-            continue;
-        }
-        for kx in 0..d {
-            let x = cx + kx - r;
-            if x < 0 || x >= width as i64 {
-                continue;
-            }
-            let cell = &mut heatmap[y as usize * width + x as usize];
-            *cell = cell.max(kernel[(ky * d + kx) as usize] as f32);
-        }
-    }
+    for_each_kernel_cell(height, width, center, radius, |x, y, v| {
+        let cell = &mut heatmap[y * width + x];
+        *cell = cell.max(v);
+    });
     Ok(())
 }
 

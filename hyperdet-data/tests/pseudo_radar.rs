@@ -6,7 +6,7 @@ use hyperdet_data::cloud::{HyperCloud, HyperPoint, Origin, SweepInfo};
 use hyperdet_data::dataset::{Annotation, Frame};
 use hyperdet_data::geometry::{Box3, pose_from};
 use hyperdet_data::refine::TargetConfig;
-use hyperdet_data::refine::targets::{LidarKey, targets_from_lidar};
+use hyperdet_data::refine::pseudo_radar::{LidarKey, targets_from_lidar};
 
 fn ann(center: [f64; 3], wlh: [f64; 3], velocity: [f64; 2]) -> Annotation {
     let mut b = Box3::new(center, wlh, 0.0);

@@ -13,10 +13,10 @@
 //! (NaN velocity left NaN: the L1 loss skips it). Boxes whose centre cell lies outside the map
 //! are skipped, as OpenPCDet does.
 
-use super::BevCells;
-use super::config::DetectorConfig;
-use crate::augment::GtBox;
-use crate::target::gaussian::{gaussian_kernel, gaussian_value, heatmap_radius};
+use super::gaussian::{for_each_kernel_cell, gaussian_value, heatmap_radius};
+use crate::model::BevCells;
+use crate::model::config::DetectorConfig;
+use crate::sample::GtBox;
 
 /// One class group's targets.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -101,25 +101,11 @@ pub fn assign_targets(
             let t = &mut out[g];
             let (pos, cx, cy) = if cells.dense {
                 let (cx, cy) = (fx.floor() as i64, fy.floor() as i64);
-                let kernel = gaussian_kernel(radius);
-                let d = 2 * radius as i64 + 1;
-                let r = radius as i64;
                 let base = b * h * w;
-                for ky in 0..d {
-                    let y = cy + ky - r;
-                    if y < 0 || y >= h as i64 {
-                        continue;
-                    }
-                    for kx in 0..d {
-                        let x = cx + kx - r;
-                        if x < 0 || x >= w as i64 {
-                            continue;
-                        }
-                        let row = base + y as usize * w + x as usize;
-                        let v = &mut t.heatmap[row * classes + k];
-                        *v = v.max(kernel[(ky * d + kx) as usize] as f32);
-                    }
-                }
+                for_each_kernel_cell(h, w, [cx, cy], radius, |x, y, value| {
+                    let v = &mut t.heatmap[(base + y * w + x) * classes + k];
+                    *v = v.max(value);
+                });
                 (base + cy as usize * w + cx as usize, cx, cy)
             } else {
                 let rows = &by_batch[b];
