@@ -14,9 +14,9 @@
 //! attribute, non-NaN score and geometry, the per-sample box limit) and a few it lacks, stated
 //! where they are made.
 //!
-//! Here the [`Submission`] and its reading and writing; [`meta`] (the `meta` block),
-//! [`serde_reader`] (the schema and the serde reader), [`fast`] (a hand-written reader of the
-//! same schema, three times faster), [`parallel`] (large files in pieces), [`validate`] (the
+//! Here the [`Submission`] and its reading and writing; in this folder `meta` (the `meta`
+//! block), `serde_reader` (the schema and the serde reader), `fast` (a hand-written reader of
+//! the same schema, three times faster), `parallel` (large files in pieces), `validate` (the
 //! checks before evaluation).
 
 mod fast;

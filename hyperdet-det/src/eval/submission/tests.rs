@@ -1,6 +1,7 @@
 //! Tests of the submission reader and writer as a whole: the parallel, hand-written and serde
 //! readers give one result, errors are typed and named.
 
+use super::super::boxes::EvalBox;
 use super::parallel::{PARALLEL_MIN_BYTES, parse_in_parallel, utf8_in_pieces};
 use super::serde_reader::{Converted, parse_members_serde, python_literals_to_json};
 use super::*;
