@@ -7,12 +7,12 @@
 //! `HYPERDET_BENCH_PROFILE=1` instead runs validation on the first keyframe in a loop and
 //! prints its on-CPU time (for `perf record`).
 
+use hyperdet_data::Dataset;
 use hyperdet_data::ground::{Patchwork, PatchworkParams};
 use hyperdet_data::refine::targets::lidar_nonground;
 use hyperdet_data::refine::{
     RefineConfig, SensorVelocitySource, TargetConfig, accumulate, validate,
 };
-use hyperdet_data::{Dataset, FrameOptions};
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -47,10 +47,7 @@ fn main() {
     let keys: Vec<&str> = ds.keyframes().into_iter().take(12).collect();
     let cfg = RefineConfig::default();
     let tcfg = TargetConfig::default();
-    let opts = FrameOptions {
-        radar_window_s: cfg.window_s,
-        ..FrameOptions::default()
-    };
+    let opts = cfg.frame_options(true);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()

@@ -5,6 +5,7 @@
 //! N keyframes spread over the dataset.
 //! `cargo run --release -p hyperdet-data --example validation_diag -- ROOT [N_KEYFRAMES]`
 
+use hyperdet_data::Dataset;
 use hyperdet_data::box_index::BoxIndex;
 use hyperdet_data::metrics::PointIndex;
 use hyperdet_data::refine::compensate::static_residuals;
@@ -12,7 +13,6 @@ use hyperdet_data::refine::targets::lidar_nonground;
 use hyperdet_data::refine::{
     ChannelFov, RefineConfig, SensorVelocitySource, TargetConfig, accumulate, validate,
 };
-use hyperdet_data::{Dataset, FrameOptions};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -21,10 +21,7 @@ fn main() {
     let keys = ds.keyframes();
     let step = (keys.len() / n).max(1);
     let cfg = RefineConfig::default();
-    let opts = FrameOptions {
-        radar_window_s: 0.5,
-        ..FrameOptions::default()
-    };
+    let opts = cfg.frame_options(true);
     // [kept, removed] x categories
     let names = [
         "in GT box",

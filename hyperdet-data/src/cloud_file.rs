@@ -1,45 +1,28 @@
 //! A compact, versioned binary file for [`HyperCloud`]s (the refinement cache and the stage
 //! caches after it), written atomically and checked on read.
 //!
-//! Layout, little-endian:
-//! `b"HDCL"`, format version `u32`, header length `u32`, header (JSON: timestamp, channels,
-//! sweeps, point count, and a free-form `meta` object), then the points as columns —
-//! `x y z rcs v_d dt` as f32 each, `sweep` as u32, `origin` as u8 — and finally an FNV-1a 64
-//! checksum of everything before it. A truncated, corrupt or foreign file is an error naming
-//! the file, never a panic.
+//! A [`crate::container`] of magic `b"HDCL"`, version 1: the header (JSON) holds the timestamp,
+//! channels, sweeps, point count and a free-form `meta` object; the payload is the points as
+//! columns — `x y z rcs v_d dt` as f32 each, `sweep` as u32, `origin` as u8. A truncated,
+//! corrupt or foreign file is an error naming the file, never a panic.
 
 use crate::cloud::{HyperCloud, HyperPoint, Origin, SweepInfo};
+use crate::container::{self, Kind, Reader};
 use crate::geometry::pose_from;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-const MAGIC: &[u8; 4] = b"HDCL";
 /// Bumped whenever the layout changes; older files are rejected, not misread.
 pub const FORMAT_VERSION: u32 = 1;
 
-/// Why a cloud file could not be read or written.
-#[derive(Debug, thiserror::Error)]
-pub enum CloudFileError {
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{path}: not a HyperDet cloud file (bad magic)")]
-    BadMagic { path: PathBuf },
-    #[error("{path}: cloud file format version {found}, this build reads {FORMAT_VERSION}")]
-    Version { path: PathBuf, found: u32 },
-    #[error("{path}: truncated ({len} bytes, expected {expected})")]
-    Truncated {
-        path: PathBuf,
-        len: usize,
-        expected: usize,
-    },
-    #[error("{path}: checksum mismatch (corrupt file)")]
-    Checksum { path: PathBuf },
-    #[error("{path}: invalid content: {reason}")]
-    Invalid { path: PathBuf, reason: String },
-}
+/// The container kind of cloud files.
+pub const KIND: Kind = Kind {
+    magic: *b"HDCL",
+    version: FORMAT_VERSION,
+    name: "cloud file",
+};
+
+/// Why a cloud file could not be read or written (the container's errors).
+pub type CloudFileError = container::ContainerError;
 
 #[derive(serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -62,14 +45,8 @@ struct SweepRecord {
     velocity: [f64; 3],
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
-}
+/// Bytes per point in the payload: six f32 columns, a u32 and a u8.
+const POINT_BYTES: usize = 29;
 
 /// Serialises a cloud with `meta` (any JSON, e.g. the sample token and config key).
 pub fn encode(cloud: &HyperCloud, meta: &serde_json::Value) -> Vec<u8> {
@@ -91,13 +68,7 @@ pub fn encode(cloud: &HyperCloud, meta: &serde_json::Value) -> Vec<u8> {
         points: cloud.points.len(),
         meta: meta.clone(),
     };
-    let h = serde_json::to_vec(&header).expect("header serialises");
-    let n = cloud.points.len();
-    let mut out = Vec::with_capacity(16 + h.len() + n * 29 + 8);
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&(h.len() as u32).to_le_bytes());
-    out.extend_from_slice(&h);
+    let mut payload = Vec::with_capacity(cloud.points.len() * POINT_BYTES);
     let cols: [fn(&HyperPoint) -> f32; 6] = [
         |p| p.xyz[0],
         |p| p.xyz[1],
@@ -108,16 +79,14 @@ pub fn encode(cloud: &HyperCloud, meta: &serde_json::Value) -> Vec<u8> {
     ];
     for c in cols {
         for p in &cloud.points {
-            out.extend_from_slice(&c(p).to_le_bytes());
+            payload.extend_from_slice(&c(p).to_le_bytes());
         }
     }
     for p in &cloud.points {
-        out.extend_from_slice(&p.sweep.to_le_bytes());
+        payload.extend_from_slice(&p.sweep.to_le_bytes());
     }
-    out.extend(cloud.points.iter().map(|p| p.origin as u8));
-    let sum = fnv1a(&out);
-    out.extend_from_slice(&sum.to_le_bytes());
-    out
+    payload.extend(cloud.points.iter().map(|p| p.origin as u8));
+    container::encode(KIND, &header, &payload).expect("header serialises")
 }
 
 /// Parses bytes written by [`encode`]; `path` names the source in errors.
@@ -125,75 +94,42 @@ pub fn decode(
     bytes: &[u8],
     path: &Path,
 ) -> Result<(HyperCloud, serde_json::Value), CloudFileError> {
-    let p = || path.to_path_buf();
-    let trunc = |expected: usize| CloudFileError::Truncated {
-        path: p(),
-        len: bytes.len(),
-        expected,
+    let (header, payload): (Header, _) = container::decode(KIND, bytes, path)?;
+    let invalid = |reason: String| CloudFileError::Invalid {
+        path: path.to_path_buf(),
+        reason,
     };
-    if bytes.len() < 12 {
-        return Err(trunc(12));
-    }
-    if &bytes[0..4] != MAGIC {
-        return Err(CloudFileError::BadMagic { path: p() });
-    }
-    let version = u32::from_le_bytes(bytes[4..8].try_into().expect("4 bytes"));
-    if version != FORMAT_VERSION {
-        return Err(CloudFileError::Version {
-            path: p(),
-            found: version,
-        });
-    }
-    let hlen = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
-    let body = 12usize.checked_add(hlen).ok_or_else(|| trunc(usize::MAX))?;
-    if bytes.len() < body + 8 {
-        return Err(trunc(body + 8));
-    }
-    let header: Header =
-        serde_json::from_slice(&bytes[12..body]).map_err(|e| CloudFileError::Invalid {
-            path: p(),
-            reason: format!("header: {e}"),
-        })?;
     let n = header.points;
-    let need = n
-        .checked_mul(29)
-        .and_then(|x| x.checked_add(body + 8))
-        .ok_or_else(|| trunc(usize::MAX))?;
-    if bytes.len() != need {
-        return Err(trunc(need));
+    if n.checked_mul(POINT_BYTES) != Some(payload.len()) {
+        return Err(invalid(format!(
+            "header says {n} points, the payload holds {} bytes ({POINT_BYTES} per point)",
+            payload.len()
+        )));
     }
-    let sum = u64::from_le_bytes(bytes[need - 8..].try_into().expect("8 bytes"));
-    if fnv1a(&bytes[..need - 8]) != sum {
-        return Err(CloudFileError::Checksum { path: p() });
+    let mut r = Reader::new(payload, path);
+    let mut cols = Vec::with_capacity(6);
+    for name in ["x", "y", "z", "rcs", "v_d", "dt"] {
+        cols.push(r.f32s(n, name)?);
     }
-    let f32_col = |k: usize, i: usize| {
-        let o = body + (k * n + i) * 4;
-        f32::from_le_bytes(bytes[o..o + 4].try_into().expect("4 bytes"))
-    };
-    let sweep_base = body + 24 * n;
-    let origin_base = sweep_base + 4 * n;
-    let invalid = |reason: String| CloudFileError::Invalid { path: p(), reason };
+    let sweep_ids = r.u32s(n, "sweep")?;
+    let origins = r.bytes(n, "origin")?;
+    r.finish()?;
     let mut points = Vec::with_capacity(n);
     for i in 0..n {
-        let o = sweep_base + 4 * i;
-        let sweep = u32::from_le_bytes(bytes[o..o + 4].try_into().expect("4 bytes"));
+        let sweep = sweep_ids[i];
         if sweep as usize >= header.sweeps.len() {
             return Err(invalid(format!(
                 "point {i} names sweep {sweep} of {}",
                 header.sweeps.len()
             )));
         }
-        let origin = Origin::from_u8(bytes[origin_base + i]).ok_or_else(|| {
-            invalid(format!(
-                "point {i}: unknown origin {}",
-                bytes[origin_base + i]
-            ))
-        })?;
+        let origin = Origin::from_u8(origins[i])
+            .ok_or_else(|| invalid(format!("point {i}: unknown origin {}", origins[i])))?;
         points.push(HyperPoint {
-            xyz: [f32_col(0, i), f32_col(1, i), f32_col(2, i)],
-            rcs: f32_col(3, i),
-            v_d: f32_col(4, i),
-            dt: f32_col(5, i),
+            xyz: [cols[0][i], cols[1][i], cols[2][i]],
+            rcs: cols[3][i],
+            v_d: cols[4][i],
+            dt: cols[5][i],
             sweep,
             origin,
         });
@@ -243,11 +179,7 @@ pub fn write(
 
 /// Reads a cloud file.
 pub fn read(path: &Path) -> Result<(HyperCloud, serde_json::Value), CloudFileError> {
-    let bytes = std::fs::read(path).map_err(|source| CloudFileError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    decode(&bytes, path)
+    decode(&container::read_bytes(path)?, path)
 }
 
 #[cfg(test)]

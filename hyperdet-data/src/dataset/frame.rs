@@ -14,7 +14,8 @@ use std::path::PathBuf;
 #[serde(deny_unknown_fields, default)]
 pub struct FrameOptions {
     /// Radar accumulation window ending at the keyframe, seconds (paper Sec. 3.3: 0.5 s, i.e.
-    /// 10-11 sweeps at 20 Hz). Sweeps with `t_ref - t <= window` are included.
+    /// 10-11 sweeps at 20 Hz). Sweeps with `t_ref - t <= window` are included. The refinement
+    /// pipeline sets it from `RefineConfig::window_s` through `RefineConfig::frame_options`.
     pub radar_window_s: f64,
     /// Radar channels to load; empty = every radar sensor of the dataset.
     pub radar_channels: Vec<String>,

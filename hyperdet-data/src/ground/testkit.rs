@@ -114,20 +114,13 @@ impl LidarFrame {
 
 /// FNV-1a (64-bit) over the little-endian bits of `x y z intensity` per point.
 pub fn cloud_hash(xyz: &[[f32; 3]], intensity: &[f32]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |v: f32| {
-        for b in v.to_bits().to_le_bytes() {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    };
+    let mut h = crate::hash::Fnv1a::new();
     for (p, i) in xyz.iter().zip(intensity) {
-        eat(p[0]);
-        eat(p[1]);
-        eat(p[2]);
-        eat(*i);
+        for v in [p[0], p[1], p[2], *i] {
+            h.write(&v.to_bits().to_le_bytes());
+        }
     }
-    h
+    h.finish()
 }
 
 /// All frames of the spec.
@@ -662,6 +655,15 @@ fn ray_sphere(o: [f64; 3], d: [f64; 3], c: [f64; 3], r: f64) -> Option<(f64, f64
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// FNV-1a over the little-endian f32 bits, as a Python `struct.pack('<f')` loop gives it.
+    #[test]
+    fn cloud_hash_value_is_pinned() {
+        assert_eq!(
+            cloud_hash(&[[1.5, -2.0, 0.25]], &[7.0]),
+            0x0b88_4c4c_e26b_2e82
+        );
+    }
 
     #[test]
     fn frames_are_deterministic_and_realistic_in_size() {

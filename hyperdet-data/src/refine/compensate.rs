@@ -104,7 +104,7 @@ impl CompensateConfig {
 }
 
 /// What compensation did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct CompensateStats {
     pub dynamic_candidates: usize,
     pub clusters: usize,

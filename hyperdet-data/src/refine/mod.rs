@@ -4,6 +4,7 @@
 //! Deterministic: the same frame and config give the same cloud.
 
 pub mod accumulate;
+pub mod cache;
 pub mod compensate;
 pub mod grid;
 pub mod quality;
@@ -20,7 +21,7 @@ pub use targets::{TargetConfig, TargetStats, build_targets};
 pub use validate::{ChannelFov, FovConfig, FovTest, ValidateConfig, ValidateStats, validate};
 
 use crate::cloud::HyperCloud;
-use crate::dataset::Frame;
+use crate::dataset::{Frame, FrameOptions};
 use std::time::Instant;
 
 /// Which refinement steps run, and their parameters (defaults: paper Sec. 3.3).
@@ -70,6 +71,17 @@ impl RefineConfig {
         Self {
             accumulate: false,
             ..Self::accumulated_only()
+        }
+    }
+
+    /// The frame options a refinement with this config reads frames with: the radar window is
+    /// [`RefineConfig::window_s`] (the one source of truth; callers never copy it by hand),
+    /// keyframe LiDAR when `load_lidar` (targets, quality), everything else the defaults.
+    pub fn frame_options(&self, load_lidar: bool) -> FrameOptions {
+        FrameOptions {
+            radar_window_s: self.window_s,
+            load_lidar,
+            ..FrameOptions::default()
         }
     }
 

@@ -104,7 +104,7 @@ impl TargetConfig {
 }
 
 /// How the attributes of the pseudo points were obtained.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct TargetStats {
     pub lidar_points: usize,
     pub nonground_points: usize,

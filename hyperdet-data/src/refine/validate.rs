@@ -97,7 +97,7 @@ impl ValidateConfig {
 }
 
 /// What validation did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct ValidateStats {
     pub input: usize,
     /// Kept by cross-sensor support (a).

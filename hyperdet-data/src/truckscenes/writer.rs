@@ -40,18 +40,19 @@ pub fn write_tables(root: &Path, version: &str, tables: &Tables) -> Result<(), D
 /// A deterministic 32-hex-digit token from its parts (two independent 64-bit FNV-1a hashes,
 /// finalised with splitmix64), so that the same world always gets the same tokens.
 pub fn make_token(parts: &[&str]) -> String {
-    let mut h1: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut h2: u64 = 0x8422_2325_cbf2_9ce4;
+    use crate::hash::{FNV_PRIME, Fnv1a};
+    let mut h1 = Fnv1a::new();
+    let mut h2 = Fnv1a::with_params(0x8422_2325_cbf2_9ce4, FNV_PRIME ^ 0x10);
     for (k, p) in parts.iter().enumerate() {
         for b in p.bytes().chain(std::iter::once(0xff ^ k as u8)) {
-            h1 = (h1 ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3);
-            h2 = (h2 ^ (b as u64).rotate_left(3)).wrapping_mul(0x0000_0100_0000_01b3 ^ 0x10);
+            h1.mix(u64::from(b));
+            h2.mix(u64::from(b).rotate_left(3));
         }
     }
     format!(
         "{:016x}{:016x}",
-        splitmix(h1),
-        splitmix(h2 ^ 0x9e37_79b9_7f4a_7c15)
+        splitmix(h1.finish()),
+        splitmix(h2.finish() ^ 0x9e37_79b9_7f4a_7c15)
     )
 }
 
@@ -76,5 +77,15 @@ mod tests {
         assert_ne!(a, b);
         assert_ne!(a, c);
         assert_eq!(a, make_token(&["scene", "0"]));
+    }
+
+    /// The tokens of existing worlds do not change: the value of the definition before the
+    /// hash was shared, computed by an independent Python transcription of it.
+    #[test]
+    fn token_value_is_pinned() {
+        assert_eq!(
+            make_token(&["scene", "0003", "sample"]),
+            "1a86c70ddd15e0f25e562c981dffbcc6"
+        );
     }
 }
