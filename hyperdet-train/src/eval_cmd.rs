@@ -18,46 +18,19 @@
 //! `score`, and the submission's `meta`), NaN as `null`.
 
 use anyhow::{Context, Result};
+use clap::builder::TypedValueParser as _;
 use hyperdet_data::Dataset;
 use hyperdet_data::truckscenes::OpenOptions;
 use hyperdet_det::eval::{
-    DetectionConfig, EvalBoxes, Submission, Summary, load_gt_truckscenes_ego, prepare_omnihd_owned,
+    EvalBoxes, Protocol, Submission, Summary, load_gt_truckscenes_ego, prepare_omnihd_owned,
     prepare_truckscenes_owned,
 };
 use std::path::{Path, PathBuf};
 
-/// The evaluation protocol.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Protocol {
-    /// TruckScenes with every class range 50 m (the paper's "within 50 m").
-    #[value(name = "truckscenes-50m")]
-    TruckScenes50m,
-    /// TruckScenes, official `detection_cvpr_2024` ranges.
-    #[value(name = "truckscenes")]
-    TruckScenes,
-    /// OmniHD-Scenes mAP / ODS, ego-frame boxes.
-    #[value(name = "omnihd")]
-    OmniHd,
-}
-
-impl Protocol {
-    /// The protocol's evaluation settings.
-    pub fn config(self) -> DetectionConfig {
-        match self {
-            Protocol::TruckScenes50m => DetectionConfig::truckscenes_within_50m(),
-            Protocol::TruckScenes => DetectionConfig::truckscenes_cvpr_2024(),
-            Protocol::OmniHd => DetectionConfig::omnihd(),
-        }
-    }
-
-    /// The name given on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Protocol::TruckScenes50m => "truckscenes-50m",
-            Protocol::TruckScenes => "truckscenes",
-            Protocol::OmniHd => "omnihd",
-        }
-    }
+/// The `--protocol` parser: one of [`Protocol::NAMES`] (clap lists them on a bad value).
+fn protocol_parser() -> impl clap::builder::TypedValueParser<Value = Protocol> {
+    clap::builder::PossibleValuesParser::new(Protocol::NAMES)
+        .map(|s| s.parse::<Protocol>().expect("one of the possible values"))
 }
 
 /// Arguments of `hyperdet eval`.
@@ -77,7 +50,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub results: PathBuf,
     /// Evaluation protocol.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = protocol_parser())]
     pub protocol: Protocol,
     /// Print the summary as JSON instead of a table.
     #[arg(long)]

@@ -8,5 +8,6 @@ pub mod det;
 pub mod eval_cmd;
 pub mod info;
 pub mod refine_cmd;
+pub mod run;
 pub mod stats_cmd;
 pub mod synth_cmd;

@@ -2,13 +2,14 @@
 //! pseudo-radar targets for every keyframe into a cache, the Table 2 analog, and per-step
 //! timings (paper Sec. 3.3-3.4).
 
+use crate::run::progress::bar;
 use anyhow::{Context, Result, bail};
+use hyperdet_data::refine::cache::{DatasetId, Previous, RefineCache, RefineEntry, RefineKey};
 use hyperdet_data::refine::{
     LidarReference, QualityConfig, QualityCounts, RefineConfig, TargetConfig, build_targets,
     frame_counts, lidar_reference, refine,
 };
 use hyperdet_data::{Dataset, Frame, FrameOptions};
-use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -54,23 +55,9 @@ impl RefineJobConfig {
         Ok(())
     }
 
-    /// A key that changes whenever a parameter that affects the cache changes.
-    pub fn cache_key(&self) -> String {
-        let s = serde_json::to_string(&(&self.refine, &self.targets)).expect("serialisable");
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for b in s.bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-        format!("{h:016x}")
-    }
-
+    /// The frame options of this job (the radar window is `refine.window_s`).
     fn frame_options(&self, lidar: bool) -> FrameOptions {
-        FrameOptions {
-            radar_window_s: self.refine.window_s,
-            load_lidar: lidar,
-            ..FrameOptions::default()
-        }
+        self.refine.frame_options(lidar)
     }
 }
 
@@ -85,22 +72,12 @@ fn keyframes<'a>(ds: &'a Dataset, split: Option<&str>) -> Result<Vec<&'a str>> {
     })
 }
 
-fn bar(n: usize, what: &str) -> ProgressBar {
-    let pb = ProgressBar::new(n as u64);
-    pb.set_style(
-        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} {elapsed_precise} eta {eta}")
-            .expect("template")
-            .progress_chars("=> "),
-    );
-    pb.set_message(what.to_string());
-    pb
-}
-
 #[derive(clap::Args)]
 pub struct RefineArgs {
     /// Dataset root.
     pub root: PathBuf,
-    /// Cache directory (one `<sample_token>.hdcl` per keyframe plus `manifest.json`).
+    /// Cache directory (one `<sample_token>.hdcl` per keyframe plus `manifest.json`; see
+    /// docs/cache.md).
     #[arg(long)]
     pub out: PathBuf,
     /// TOML config with `[refine]`, `[targets]` sections (defaults: the paper's).
@@ -114,55 +91,62 @@ pub struct RefineArgs {
     pub no_targets: bool,
 }
 
-/// The file of one keyframe in a refinement cache.
-pub fn cache_path(dir: &Path, sample_token: &str) -> PathBuf {
-    dir.join(format!("{sample_token}.hdcl"))
-}
-
+/// `hyperdet refine`: builds (or continues) the keyed refinement cache of `a.root` in `a.out`
+/// ([`RefineCache`]): entries of the same key are kept, a corrupt one is rebuilt with a printed
+/// message, a cache of another key is rebuilt entirely (said once).
 pub fn refine_main(a: &RefineArgs) -> Result<()> {
     let cfg = RefineJobConfig::load(a.config.as_deref())?;
     let ds = open(&a.root)?;
     let keys = keyframes(&ds, a.split.as_deref())?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let key = cfg.cache_key();
+    let key = RefineKey {
+        dataset: DatasetId::of(&ds)?,
+        refine: cfg.refine.clone(),
+        targets: (!a.no_targets).then(|| cfg.targets.clone()),
+    };
+    let (mut cache, previous) = RefineCache::create(&a.out, &key, a.split.as_deref(), &keys)?;
+    if let Previous::Replaced(why) = &previous {
+        eprintln!("{}: {why}; rebuilding every entry", a.out.display());
+    }
     let opts = cfg.frame_options(!a.no_targets);
-    let pb = bar(keys.len(), "refine");
+    let pb = bar(keys.len() as u64, false, "refine");
     let t0 = Instant::now();
     let results: Vec<Result<(bool, usize, usize)>> = keys
         .par_iter()
         .map(|tok| {
-            let path = cache_path(&a.out, tok);
-            // Resume: an entry written with the same parameters is kept.
-            if let Ok((_, meta)) = hyperdet_data::cloud_file::read(&path)
-                && meta["cache_key"] == key.as_str()
-                && meta["targets"] == !a.no_targets
-            {
-                pb.inc(1);
-                return Ok((false, 0, 0));
+            // Resume: an entry of the same key is kept; a broken one is said and rebuilt.
+            match cache.read(tok) {
+                Ok(_) => {
+                    pb.inc(1);
+                    return Ok((false, 0, 0));
+                }
+                Err(e) => {
+                    if previous == Previous::SameKey
+                        && RefineCache::entry_path(&a.out, tok).exists()
+                    {
+                        pb.println(format!("rebuilding: {e}"));
+                    }
+                }
             }
             let frame = ds
                 .frame(tok, &opts)
                 .with_context(|| format!("keyframe {tok}"))?;
             let r = refine(&frame, &cfg.refine);
             let n_ref = r.cloud.len();
-            let (cloud, tstats) = if a.no_targets {
+            let (cloud, target_stats) = if a.no_targets {
                 (r.cloud, None)
             } else {
                 let (c, s) = build_targets(&frame, &r.cloud, &cfg.targets)
                     .with_context(|| format!("targets of keyframe {tok}"))?;
                 (c, Some(s))
             };
-            let meta = serde_json::json!({
-                "sample_token": tok,
-                "scene": frame.scene_name,
-                "cache_key": key,
-                "targets": !a.no_targets,
-                "refined_points": n_ref,
-                "validate": r.validate,
-                "compensate": r.compensate,
-                "target_stats": tstats,
-            });
-            hyperdet_data::cloud_file::write(&path, &cloud, &meta)?;
+            let entry = RefineEntry {
+                scene: frame.scene_name.clone(),
+                refined_points: n_ref,
+                validate: r.validate,
+                compensate: r.compensate,
+                target_stats,
+            };
+            cache.write(tok, &cloud, &entry)?;
             pb.inc(1);
             Ok((true, n_ref, cloud.len() - n_ref))
         })
@@ -177,29 +161,16 @@ pub fn refine_main(a: &RefineArgs) -> Result<()> {
         refined += n;
         pseudo += p;
     }
-    let manifest = serde_json::json!({
-        "dataset": a.root,
-        "split": a.split,
-        "keyframes": keys,
-        "cache_key": key,
-        "targets": !a.no_targets,
-        "config": cfg,
-        "format": "hdcl",
-        "format_version": hyperdet_data::cloud_file::FORMAT_VERSION,
-    });
-    hyperdet_data::atomic::write_atomic(
-        &a.out.join("manifest.json"),
-        serde_json::to_string_pretty(&manifest)?.as_bytes(),
-    )
-    .with_context(|| format!("writing {}", a.out.join("manifest.json").display()))?;
+    cache.finish()?;
     eprintln!(
-        "{} keyframes ({} written, {} reused) in {:.1} s; {} refined returns, {} pseudo points (new entries)",
+        "{} keyframes ({} written, {} reused) in {:.1} s; {} refined returns, {} pseudo points (new entries); key {}",
         keys.len(),
         written,
         keys.len() - written,
         t0.elapsed().as_secs_f64(),
         refined,
-        pseudo
+        pseudo,
+        cache.manifest().key_hash
     );
     Ok(())
 }
@@ -244,11 +215,7 @@ pub fn quality_report(
     progress: bool,
 ) -> Result<QualityReport> {
     let opts = cfg.frame_options(true);
-    let pb = if progress {
-        bar(keys.len(), "quality")
-    } else {
-        ProgressBar::hidden()
-    };
+    let pb = bar(keys.len() as u64, !progress, "quality");
     let per: Vec<Result<[QualityCounts; 3]>> = keys
         .par_iter()
         .map(|tok| {

@@ -6,7 +6,6 @@
 
 use anyhow::{Context, Result, bail};
 use hyperdet_data::synth::{self, OutputPolicy, Preset, Summary};
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `hyperdet synth`.
@@ -113,18 +112,11 @@ pub fn resolve(mut p: Preset, o: &Overrides) -> Result<Preset> {
 /// Runs the generation with a progress bar on stderr.
 pub fn run(preset: &Preset, out: &Path, overwrite: bool, quiet: bool) -> Result<Summary> {
     let total = synth::total_readings(preset);
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(total)
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{msg} [{elapsed_precise}] {wide_bar} {pos}/{len} readings ({eta} left)",
-        )
-        .expect("valid template"),
+    let bar = crate::run::progress::bar(
+        total,
+        quiet,
+        &format!("synth {} ({} scenes, readings)", preset.name, preset.scenes),
     );
-    bar.set_message(format!("synth {} ({} scenes)", preset.name, preset.scenes));
     let progress = |n: u64| bar.inc(n);
     let summary = synth::generate(out, preset, OutputPolicy { overwrite }, &progress)
         .with_context(|| format!("generating the synthetic world into {}", out.display()))?;

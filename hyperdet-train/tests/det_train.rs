@@ -10,8 +10,10 @@ use hyperdet_det::augment::{DetSample, GtBox};
 use hyperdet_det::eval::{DetectionConfig, EvalBox, EvalBoxes, evaluate};
 use hyperdet_det::model::{Arch, DetectorConfig};
 use hyperdet_train::det::config::ExperimentConfig;
+use hyperdet_train::det::train::MODEL_GROUP;
 use hyperdet_train::det::train::{TrainOptions, detect_samples, init_model, train, train_step};
-use hyperdet_train::det::{checkpoint, optim};
+use hyperdet_train::run::checkpoint::Checkpoint;
+use hyperdet_train::run::optim;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
@@ -282,6 +284,17 @@ fn interrupted_run_resumes_to_the_same_weights_and_bad_checkpoints_are_errors() 
         }
     }
     assert!(max_diff < 1e-5, "resumed weights differ by {max_diff}");
+    // the JSON-lines scalars of the interrupted + resumed run hold every step once
+    let lines = hyperdet_train::run::scalars::read_jsonl(
+        &hyperdet_train::run::scalars::jsonl_path(&b.run_dir()),
+    )
+    .unwrap();
+    let steps: Vec<usize> = lines
+        .iter()
+        .filter(|l| l.tag == "loss/total")
+        .map(|l| l.step)
+        .collect();
+    assert_eq!(steps, (0..6).collect::<Vec<_>>());
 
     // corrupt and truncated checkpoints, and another config, are errors
     let ck = hyperdet_train::det::train::checkpoint_path(&b.run_dir());
@@ -290,10 +303,10 @@ fn interrupted_run_resumes_to_the_same_weights_and_bad_checkpoints_are_errors() 
     let mid = flipped.len() / 2;
     flipped[mid] ^= 0x40;
     std::fs::write(&ck, &flipped).unwrap();
-    let e = checkpoint::read(&ck).unwrap_err().to_string();
+    let e = Checkpoint::read(&ck).unwrap_err().to_string();
     assert!(e.contains("checksum"), "{e}");
     std::fs::write(&ck, &bytes[..bytes.len() - 100]).unwrap();
-    assert!(checkpoint::read(&ck).is_err());
+    assert!(Checkpoint::read(&ck).is_err());
     std::fs::write(&ck, &bytes).unwrap();
     let mut c = b.clone();
     c.train.lr = 1e-4;
@@ -305,8 +318,8 @@ fn interrupted_run_resumes_to_the_same_weights_and_bad_checkpoints_are_errors() 
         &Device::flex(),
     )
     .unwrap();
-    let ckr = checkpoint::read(&ck).unwrap();
-    assert!(checkpoint::load_into(other, &ckr).is_err());
+    let ckr = Checkpoint::read(&ck).unwrap();
+    assert!(ckr.load_module(MODEL_GROUP, other).is_err());
 }
 
 #[test]
@@ -333,6 +346,14 @@ fn bad_experiment_configs_are_errors() {
         (
             base.replace("input = \"refined\"", "input = \"hyper\""),
             "unknown variant",
+        ),
+        (
+            base.replace("protocol = \"truckscenes-50m\"", "protocol = \"kitti\""),
+            "protocol = \"kitti\"",
+        ),
+        (
+            base.replace("protocol = \"truckscenes-50m\"", "protocol = \"omnihd\""),
+            "eval.protocol",
         ),
     ] {
         let e = format!("{:#}", ExperimentConfig::from_toml(&bad, "x").unwrap_err());

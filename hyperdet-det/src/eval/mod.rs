@@ -22,6 +22,7 @@ pub mod measures;
 mod numpy_compat;
 pub mod omnihd;
 mod ordered_map;
+pub mod protocol;
 pub mod submission;
 mod submission_fast;
 pub mod summary;
@@ -35,6 +36,7 @@ pub use omnihd::{
     evaluate_omnihd, evaluate_omnihd_owned, load_gt_truckscenes_ego, prepare_omnihd,
     prepare_omnihd_owned,
 };
+pub use protocol::Protocol;
 pub use submission::{Meta, Submission, validate_predictions};
 pub use summary::{ClassSummary, Summary};
 pub use truckscenes::{

@@ -5,6 +5,7 @@
 use anyhow::{Context, Result, bail};
 use hyperdet_data::refine::RefineConfig;
 use hyperdet_det::augment::copy_paste::CopyPasteConfig;
+use hyperdet_det::eval::Protocol;
 use hyperdet_det::model::DetectorConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -29,8 +30,9 @@ pub struct DataConfig {
     #[serde(default = "default_val")]
     pub val_split: String,
     pub input: InputKind,
-    /// A refinement cache written by `hyperdet refine` (refined input only); keyframes missing
-    /// from it are refined on the fly.
+    /// A refinement cache written by `hyperdet refine` (refined input only). Its key must match
+    /// this dataset and `refine` (an error naming both keys otherwise); keyframes it does not
+    /// list are refined on the fly; a corrupt listed entry is an error (docs/cache.md).
     #[serde(default)]
     pub cache: Option<PathBuf>,
     /// Refinement parameters for the refined input (defaults: the paper's).
@@ -82,6 +84,21 @@ pub struct TrainConfig {
     /// Write a checkpoint every this many steps (and at every epoch end).
     #[serde(default = "default_ckpt")]
     pub checkpoint_every: usize,
+}
+
+impl TrainConfig {
+    /// The optimiser settings of this section.
+    pub fn optimizer(&self) -> crate::run::optim::AdamOneCycle {
+        crate::run::optim::AdamOneCycle {
+            lr: self.lr,
+            weight_decay: self.weight_decay,
+            div_factor: self.div_factor,
+            pct_start: self.pct_start,
+            moms: self.moms,
+            beta2: self.beta2,
+            grad_clip: self.grad_clip,
+        }
+    }
 }
 
 fn default_lr() -> f64 {
@@ -149,16 +166,17 @@ impl Default for AugmentConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvalSection {
-    /// `truckscenes-50m` (the paper's) or `truckscenes`.
+    /// `truckscenes-50m` (the paper's) or `truckscenes` (the detector's final evaluation
+    /// scores global-frame boxes; `omnihd` is for `hyperdet eval`).
     #[serde(default = "default_protocol")]
-    pub protocol: String,
+    pub protocol: Protocol,
     /// Evaluate on this split at the end (default: `data.val_split`).
     #[serde(default)]
     pub split: Option<String>,
 }
 
-fn default_protocol() -> String {
-    "truckscenes-50m".into()
+fn default_protocol() -> Protocol {
+    Protocol::TruckScenes50m
 }
 
 impl Default for EvalSection {
@@ -262,10 +280,10 @@ impl ExperimentConfig {
                 );
             }
         }
-        if !["truckscenes-50m", "truckscenes"].contains(&self.eval.protocol.as_str()) {
+        if !self.eval.protocol.is_truckscenes() {
             bail!(
-                "eval.protocol: {:?} (known: truckscenes-50m, truckscenes)",
-                self.eval.protocol
+                "eval.protocol: {:?} is not a protocol train-det evaluates with (known: truckscenes-50m, truckscenes)",
+                self.eval.protocol.name()
             );
         }
         if self.data.min_box_points < 0 {

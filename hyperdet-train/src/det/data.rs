@@ -1,17 +1,22 @@
 //! Training and inference samples: a keyframe's radar cloud (single sweep or refined, from the
-//! refinement cache when it has the keyframe) and its ground-truth boxes in the keyframe ego
-//! frame.
+//! keyed refinement cache when `data.cache` is set and lists the keyframe) and its
+//! ground-truth boxes in the keyframe ego frame.
+//!
+//! The cache is opened with the key this run needs (the dataset's identity and `data.refine`;
+//! the pseudo-radar target parameters do not matter, those points are dropped): a cache built
+//! under other parameters, an unfinished one, or a corrupt listed entry is an error naming the
+//! cache or file and the `hyperdet refine` command that rebuilds it (docs/cache.md).
 
 use anyhow::{Context, Result};
+use hyperdet_data::Dataset;
 use hyperdet_data::cloud::{HyperCloud, Origin};
 use hyperdet_data::geometry::Pose;
+use hyperdet_data::refine::cache::{DatasetId, MEASURED_FIELDS, RefineCache, RefineKey};
 use hyperdet_data::refine::{RefineConfig, refine};
-use hyperdet_data::{Dataset, FrameOptions};
 use hyperdet_det::augment::{DetSample, GtBox};
 use rayon::prelude::*;
 
 use super::config::{DataConfig, InputKind};
-use crate::refine_cmd::cache_path;
 
 /// The refinement the input kind asks for.
 pub fn refine_config(data: &DataConfig) -> RefineConfig {
@@ -21,16 +26,33 @@ pub fn refine_config(data: &DataConfig) -> RefineConfig {
     }
 }
 
+/// The refinement cache of a refined-input config, opened and checked against the key this
+/// run needs; `None` without a cache (or for the single-sweep input, which never reads one).
+pub fn open_cache(ds: &Dataset, data: &DataConfig) -> Result<Option<RefineCache>> {
+    let (InputKind::Refined, Some(dir)) = (data.input, data.cache.as_ref()) else {
+        return Ok(None);
+    };
+    let wanted = RefineKey {
+        dataset: DatasetId::of(ds)?,
+        refine: data.refine.clone(),
+        targets: None,
+    };
+    Ok(Some(RefineCache::open_matching(
+        dir,
+        &wanted,
+        Some(MEASURED_FIELDS),
+    )?))
+}
+
 /// A keyframe's cloud from the cache: measured points only (pseudo-radar targets dropped).
-fn from_cache(data: &DataConfig, token: &str) -> Option<HyperCloud> {
-    let dir = data.cache.as_ref()?;
-    let (cloud, _) = hyperdet_data::cloud_file::read(&cache_path(dir, token)).ok()?;
+fn from_cache(cache: &RefineCache, token: &str) -> Result<HyperCloud> {
+    let (cloud, _) = cache.read(token)?;
     let keep: Vec<bool> = cloud
         .points
         .iter()
         .map(|p| p.origin != Origin::Pseudo)
         .collect();
-    Some(cloud.filtered(&keep))
+    Ok(cloud.filtered(&keep))
 }
 
 /// Builds the samples of `tokens` in parallel (order kept), each with its keyframe's
@@ -43,19 +65,16 @@ pub fn load_samples(
     classes: &[String],
 ) -> Result<Vec<(DetSample, Pose)>> {
     let rc = refine_config(data);
-    let opts = FrameOptions {
-        radar_window_s: rc.window_s,
-        load_lidar: false,
-        ..FrameOptions::default()
-    };
+    let opts = rc.frame_options(false);
+    let cache = open_cache(ds, data)?;
     tokens
         .par_iter()
         .map(|tok| {
             let frame = ds
                 .frame(tok, &opts)
                 .with_context(|| format!("keyframe {tok}"))?;
-            let cloud = match (data.input, from_cache(data, tok)) {
-                (InputKind::Refined, Some(c)) => c,
+            let cloud = match &cache {
+                Some(c) if c.contains(tok) => from_cache(c, tok)?,
                 _ => refine(&frame, &rc).cloud,
             };
             let boxes = frame

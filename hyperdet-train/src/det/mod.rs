@@ -1,10 +1,8 @@
 //! Detector training, inference and benchmarks: `hyperdet train-det`, `hyperdet detect`,
 //! `hyperdet bench det`.
 
-pub mod checkpoint;
 pub mod config;
 pub mod data;
-pub mod optim;
 pub mod train;
 
 use anyhow::{Context, Result};
@@ -200,7 +198,7 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
     // training steps
     let ad = Device::flex().autodiff();
     let mut tm = train::init_model(&cfg, &ad)?;
-    let mut state = optim::AdamState::default();
+    let mut state = crate::run::optim::AdamState::default();
     let bs = cfg.train.batch_size;
     let mut step_ms = Vec::new();
     for rep in 0..if a.no_train { 0 } else { a.reps.max(1) + 1 } {

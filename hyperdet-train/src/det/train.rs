@@ -1,11 +1,12 @@
 //! The detector training loop (`hyperdet train-det`) and inference (`hyperdet detect`).
 //!
-//! Training is seeded end to end: the model init (burn's RNG, seeded under a process-wide
-//! lock), the epoch's sample order (`ChaCha8(seed, epoch)`) and each batch's augmentation
-//! (`ChaCha8(seed, epoch, batch)`), so a run interrupted after any checkpoint and resumed
-//! continues exactly where it stopped. Checkpoints are written atomically every
-//! `checkpoint_every` steps and at the end of each epoch; tensorboard scalars (losses, lr,
-//! beta1, gradient norm) go to `<run>/tb`.
+//! Training is seeded end to end ([`crate::run::seed`]): the model init (burn's RNG, seeded
+//! under a process-wide lock), the epoch's sample order (`ChaCha8(seed, epoch)`) and each
+//! batch's augmentation (`ChaCha8(seed, epoch, batch)`), so a run interrupted after any
+//! checkpoint and resumed continues exactly where it stopped. Checkpoints
+//! ([`crate::run::checkpoint`]: groups `model` and `optim`) are written atomically every
+//! `checkpoint_every` steps and at the end of each epoch; scalars (losses, lr, beta1, gradient
+//! norm) go to `<run>/tb` and `<run>/scalars.jsonl` ([`crate::run::scalars`]).
 
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
@@ -17,45 +18,32 @@ use hyperdet_det::augment::copy_paste::copy_paste;
 use hyperdet_det::augment::global::{flip_y, rotate, scale};
 use hyperdet_det::augment::gt_database::GtDatabase;
 use hyperdet_det::augment::{DetSample, GtBox};
-use hyperdet_det::eval::{
-    DetectionConfig, EvalBox, Meta, Submission, Summary, evaluate_truckscenes,
-};
+use hyperdet_det::eval::{EvalBox, Meta, Submission, Summary, evaluate_truckscenes};
 use hyperdet_det::model::{Detection, DetectorNet, decode};
-use indicatif::{ProgressBar, ProgressStyle};
+use rand::Rng;
 use rand::seq::SliceRandom;
-use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::time::Instant;
 
-use super::checkpoint::{self, Position};
 use super::config::ExperimentConfig;
 use super::data::{load_samples, point_features};
-use super::optim::{AdamState, step};
+use crate::run::checkpoint::{self, Checkpoint, Position};
+use crate::run::optim::{AdamState, step};
+use crate::run::progress::bar;
+use crate::run::scalars::Scalars;
+use crate::run::seed::{batch_rng, epoch_rng, seeded_init};
 
-static INIT_LOCK: Mutex<()> = Mutex::new(());
+/// The checkpoint group of the detector's tensors.
+pub const MODEL_GROUP: &str = "model";
+/// The checkpoint group of its optimiser state.
+pub const OPTIM_GROUP: &str = "optim";
 
-struct Touch;
-
-impl burn::module::ModuleVisitor for Touch {
-    fn visit_float<const D: usize>(
-        &mut self,
-        param: &burn::module::Param<burn::tensor::Tensor<D>>,
-    ) {
-        let _ = param.val();
-    }
-}
-
-/// A network initialised from `seed`. burn's RNG is process-wide and its parameters are
-/// initialised lazily (at first use): every parameter is touched under the lock, right after
-/// seeding, so that no other initialisation in the process can interleave its draws.
+/// A network initialised from `cfg.train.seed` ([`seeded_init`]).
 pub fn init_model(cfg: &ExperimentConfig, device: &Device) -> Result<DetectorNet> {
-    let _g = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    device.seed(cfg.train.seed);
-    let model = DetectorNet::new(&cfg.model, device)?;
-    model.visit(&mut Touch);
-    Ok(model)
+    seeded_init(device, cfg.train.seed, || {
+        DetectorNet::new(&cfg.model, device).map_err(anyhow::Error::from)
+    })
 }
 
 /// Options of one `train` call.
@@ -113,20 +101,6 @@ fn augment(
     }
 }
 
-fn bar(n: usize, quiet: bool, what: &str) -> ProgressBar {
-    if quiet {
-        return ProgressBar::hidden();
-    }
-    let pb = ProgressBar::new(n as u64);
-    pb.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}")
-            .expect("template")
-            .progress_chars("=> "),
-    );
-    pb.set_message(what.to_string());
-    pb
-}
-
 /// Trains (or resumes) the experiment; evaluates at the end unless told not to.
 pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome> {
     let ds = Dataset::open(&cfg.data.root)
@@ -172,21 +146,10 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
     let total = per_epoch * cfg.train.epochs;
     let ck_path = checkpoint_path(&run);
     let mut state = AdamState::default();
-    let mut pos = Position {
-        epoch: 0,
-        batch: 0,
-        step: 0,
-    };
-    if opts.resume && ck_path.exists() {
-        let ck = checkpoint::read(&ck_path)?;
-        if ck.config != config_json {
-            bail!(
-                "{} was written with another config; remove it or restore the config",
-                ck_path.display()
-            );
-        }
-        model = checkpoint::load_into(model, &ck)?;
-        state = ck.state;
+    let mut pos = Position::default();
+    if let Some(ck) = checkpoint::resume(&ck_path, &config_json, opts.resume)? {
+        model = ck.load_module(MODEL_GROUP, model)?;
+        state = ck.adam(OPTIM_GROUP)?;
         pos = ck.position;
         if !opts.quiet {
             eprintln!(
@@ -195,25 +158,28 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
             );
         }
     }
-    let mut tb = tensorboard_rs::summary_writer::SummaryWriter::new(run.join("tb"));
-    let pb = bar(total, opts.quiet, &cfg.name);
+    let save = |model: &DetectorNet, state: &AdamState, pos: Position| {
+        Checkpoint::new(&config_json, pos)
+            .with_module(MODEL_GROUP, model)
+            .with_adam(OPTIM_GROUP, state)
+            .save(&ck_path)
+    };
+    let mut scalars = Scalars::open(&run, pos.step)?;
+    let pb = bar(total as u64, opts.quiet, &cfg.name);
     pb.set_position(pos.step as u64);
     let mut losses = Vec::new();
     let mut step_ms = Vec::new();
     let mut stopped = false;
     'epochs: while pos.epoch < cfg.train.epochs {
         let mut order: Vec<usize> = (0..samples.len()).collect();
-        order.shuffle(&mut ChaCha8Rng::seed_from_u64(
-            cfg.train.seed ^ (pos.epoch as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
-        ));
+        order.shuffle(&mut epoch_rng(cfg.train.seed, pos.epoch));
         while pos.batch < per_epoch {
             if opts.stop_after_steps.is_some_and(|n| pos.step >= n) {
                 stopped = true;
                 break 'epochs;
             }
             let ts = Instant::now();
-            let mut rng = ChaCha8Rng::seed_from_u64(cfg.train.seed);
-            rng.set_stream(((pos.epoch as u64) << 32) | pos.batch as u64);
+            let mut rng = batch_rng(cfg.train.seed, pos.epoch, pos.batch);
             let idx = &order[pos.batch * bs..((pos.batch + 1) * bs).min(samples.len())];
             let mut batch: Vec<DetSample> = idx.iter().map(|&i| samples[i].clone()).collect();
             for s in &mut batch {
@@ -231,12 +197,16 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
                 })?;
             model = m;
             if let Some(l) = log {
-                tb.add_scalar("loss/total", l.total as f32, pos.step);
-                tb.add_scalar("loss/heatmap", l.hm as f32, pos.step);
-                tb.add_scalar("loss/loc", l.loc as f32, pos.step);
-                tb.add_scalar("train/lr", l.lr as f32, pos.step);
-                tb.add_scalar("train/beta1", l.beta1 as f32, pos.step);
-                tb.add_scalar("train/grad_norm", l.grad_norm as f32, pos.step);
+                for (tag, v) in [
+                    ("loss/total", l.total),
+                    ("loss/heatmap", l.hm),
+                    ("loss/loc", l.loc),
+                    ("train/lr", l.lr),
+                    ("train/beta1", l.beta1),
+                    ("train/grad_norm", l.grad_norm),
+                ] {
+                    scalars.add(tag, v, pos.step)?;
+                }
                 losses.push((pos.step, l.total, l.hm, l.loc));
                 pb.set_message(format!("{} loss {:.3}", cfg.name, l.total));
             }
@@ -245,26 +215,31 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
             step_ms.push(ts.elapsed().as_secs_f64() * 1e3);
             pb.inc(1);
             if pos.step.is_multiple_of(cfg.train.checkpoint_every) {
-                checkpoint::save(&ck_path, &model, &state, pos, &config_json)?;
+                save(&model, &state, pos)?;
+                scalars.flush()?;
             }
         }
         pos.epoch += 1;
         pos.batch = 0;
-        checkpoint::save(&ck_path, &model, &state, pos, &config_json)?;
+        save(&model, &state, pos)?;
+        scalars.flush()?;
     }
     if stopped {
-        checkpoint::save(&ck_path, &model, &state, pos, &config_json)?;
+        save(&model, &state, pos)?;
     }
-    tb.flush();
+    scalars.flush()?;
     pb.finish_and_clear();
-    let final_tensors = checkpoint::model_tensors(&model).1;
+    let final_tensors = checkpoint::module_tensors(&model)
+        .into_iter()
+        .map(|f| f.data)
+        .collect();
     let summary = if opts.no_eval || stopped {
         None
     } else {
         let split = cfg.eval.split.clone().unwrap_or(cfg.data.val_split.clone());
         let sub = detect_split(&ds, &model.valid(), cfg, &split, opts.quiet)?;
         sub.write(&run.join(format!("results_{split}.json")))?;
-        let ecfg = eval_config(&cfg.eval.protocol)?;
+        let ecfg = cfg.eval.protocol.config();
         let summary = evaluate_truckscenes(&ds, &split, &sub, &ecfg)?;
         hyperdet_data::atomic::write_atomic(
             &run.join(format!("metrics_{split}.json")),
@@ -321,7 +296,8 @@ pub fn train_step(
         bail!("loss is {total} (heatmap {}, loc {})", l.hm, l.loc);
     }
     let grads = GradientsParams::from_grads(l.total.backward(), &model);
-    let (model, lr, beta1, grad_norm) = step(model, grads, state, &cfg.train, total_steps);
+    let (model, lr, beta1, grad_norm) =
+        step(model, grads, state, &cfg.train.optimizer(), total_steps);
     Ok((
         model,
         Some(StepLog {
@@ -333,15 +309,6 @@ pub fn train_step(
             grad_norm,
         }),
     ))
-}
-
-/// The evaluation config of a protocol name.
-pub fn eval_config(protocol: &str) -> Result<DetectionConfig> {
-    Ok(match protocol {
-        "truckscenes-50m" => DetectionConfig::truckscenes_within_50m(),
-        "truckscenes" => DetectionConfig::truckscenes_cvpr_2024(),
-        p => bail!("unknown protocol {p:?} (known: truckscenes-50m, truckscenes)"),
-    })
 }
 
 /// The submission attribute of a detection (CenterPoint's rule: moving above 0.2 m/s).
@@ -431,7 +398,7 @@ pub fn detect_split(
     let tokens = ds.split_keyframes(split)?;
     let classes = model.classes();
     let loaded = load_samples(ds, &tokens, &cfg.data, &classes)?;
-    let pb = bar(loaded.len(), quiet, "detect");
+    let pb = bar(loaded.len() as u64, quiet, "detect");
     let mut sub = Submission::new(Meta::radar_only());
     for chunk in loaded.chunks(cfg.train.batch_size.max(1)) {
         let samples: Vec<DetSample> = chunk.iter().map(|(s, _)| s.clone()).collect();
@@ -464,9 +431,9 @@ pub fn detect_main(
     }
     let ds = Dataset::open(&cfg.data.root)
         .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
-    let ck = checkpoint::read(checkpoint)?;
+    let ck = Checkpoint::read(checkpoint)?;
     let model = init_model(&cfg, &Device::flex())?;
-    let model = checkpoint::load_into(model, &ck)?.valid();
+    let model = ck.load_module(MODEL_GROUP, model)?.valid();
     let t0 = Instant::now();
     let sub = detect_split(&ds, &model, &cfg, split, false)?;
     eprintln!(
@@ -478,6 +445,6 @@ pub fn detect_main(
     if !evaluate {
         return Ok(None);
     }
-    let summary = evaluate_truckscenes(&ds, split, &sub, &eval_config(&cfg.eval.protocol)?)?;
+    let summary = evaluate_truckscenes(&ds, split, &sub, &cfg.eval.protocol.config())?;
     Ok(Some(summary))
 }

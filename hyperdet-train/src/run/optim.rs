@@ -13,12 +13,32 @@
 //!
 //! The state is kept per float tensor in module visiting order (running statistics included,
 //! they simply have no gradient), so a checkpoint stores it as plain vectors.
+//!
+//! Generic over any burn `Module`: the detector loop and the generator loops use it alike,
+//! each with its own [`AdamOneCycle`] (the detector's comes from its `[train]` section).
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::Tensor;
 
-use super::config::TrainConfig;
+/// The optimiser's hyper-parameters (OpenPCDet `OPTIMIZATION` names in brackets).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamOneCycle {
+    /// Peak learning rate (`LR`).
+    pub lr: f64,
+    /// Decoupled weight decay (`WEIGHT_DECAY`).
+    pub weight_decay: f64,
+    /// Start and end learning rate divisor (`DIV_FACTOR`).
+    pub div_factor: f64,
+    /// Fraction of the run spent warming up (`PCT_START`).
+    pub pct_start: f64,
+    /// Adam beta1 range (`MOMS`): `[at the ends, at the peak]`.
+    pub moms: [f64; 2],
+    /// Adam beta2.
+    pub beta2: f64,
+    /// Global gradient-norm limit (`GRAD_NORM_CLIP`).
+    pub grad_clip: f64,
+}
 
 /// `end + (start - end) / 2 (cos(pi t) + 1)`.
 fn annealing_cos(start: f64, end: f64, t: f64) -> f64 {
@@ -26,7 +46,7 @@ fn annealing_cos(start: f64, end: f64, t: f64) -> f64 {
 }
 
 /// Learning rate and beta1 at `step` of `total`.
-pub fn one_cycle(cfg: &TrainConfig, step: usize, total: usize) -> (f64, f64) {
+pub fn one_cycle(cfg: &AdamOneCycle, step: usize, total: usize) -> (f64, f64) {
     let total = total.max(1) as f64;
     let t = step as f64 / total;
     let warm = cfg.pct_start;
@@ -153,7 +173,7 @@ pub fn step<M: Module>(
     model: M,
     mut grads: GradientsParams,
     state: &mut AdamState,
-    cfg: &TrainConfig,
+    cfg: &AdamOneCycle,
     total_steps: usize,
 ) -> (M, f64, f64, f64) {
     let (lr, beta1) = one_cycle(cfg, state.step, total_steps);
@@ -182,10 +202,8 @@ pub fn step<M: Module>(
 mod tests {
     use super::*;
 
-    fn cfg() -> TrainConfig {
-        TrainConfig {
-            epochs: 1,
-            batch_size: 1,
+    fn cfg() -> AdamOneCycle {
+        AdamOneCycle {
             lr: 1e-3,
             weight_decay: 0.01,
             div_factor: 10.0,
@@ -193,8 +211,6 @@ mod tests {
             moms: [0.95, 0.85],
             beta2: 0.99,
             grad_clip: 10.0,
-            seed: 0,
-            checkpoint_every: 10,
         }
     }
 
