@@ -6,9 +6,11 @@
 //! - `truckscenes`: truckscenes-devkit 1.2.0 `detection_cvpr_2024` (150 m / 75 m class ranges);
 //!   boxes in the global frame.
 //! - `truckscenes-50m`: the same with every class range 50 m (the paper's setting).
-//! - `omnihd`: OmniHD-Scenes mAP / ODS on a **TruckScenes-format** root (the synthetic world,
-//!   say; no OmniHD-format reader exists yet). What is loaded: every annotation of the split's
-//!   samples whose category has an OmniHD class (see
+//! - `omnihd`: OmniHD-Scenes mAP / ODS. On an **OmniHD-format** root the ground truth is the
+//!   OmniHD annotations themselves, in the ego frame, with their visibility flag
+//!   (`hyperdet_det::eval::load_gt_omnihd`). On a **TruckScenes-format** root (the synthetic
+//!   world, say) it is every annotation of the split's samples whose category has an OmniHD
+//!   class (see
 //!   `hyperdet_det::eval::omnihd::truckscenes_category_to_class`: car, large_vehicle, pedestrian,
 //!   and cycles with a rider as rider), moved into the ego frame of the sample's `LIDAR_LEFT`
 //!   keyframe pose (centre, rotation and velocity), all counted as visible. Predictions must be
@@ -21,7 +23,7 @@ use anyhow::{Context, Result};
 use hyperdet_data::Dataset;
 use hyperdet_data::truckscenes::OpenOptions;
 use hyperdet_det::eval::{
-    DetectionConfig, EvalBoxes, Submission, Summary, load_gt_truckscenes_ego, prepare_omnihd_owned,
+    DetectionConfig, EvalBoxes, Submission, Summary, load_gt_ego, prepare_omnihd_owned,
     prepare_truckscenes_owned,
 };
 use std::path::{Path, PathBuf};
@@ -63,7 +65,7 @@ impl Protocol {
 /// Arguments of `hyperdet eval`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
-    /// Dataset root in the TruckScenes format (the folder holding `v1.x-<split>/`).
+    /// Dataset root, TruckScenes or OmniHD-Scenes format (the folder holding `v1.x-<split>/`).
     #[arg(long)]
     pub data: PathBuf,
     /// Version directory (default: auto-detected as the devkit does).
@@ -152,8 +154,9 @@ fn evaluate_keeping(args: &EvalArgs) -> Result<(EvalOutcome, Loaded)> {
         Protocol::TruckScenes | Protocol::TruckScenes50m => {
             prepare_truckscenes_owned(&ds, &args.split, results, &cfg)
         }
-        Protocol::OmniHd => load_gt_truckscenes_ego(&ds, &args.split)
-            .and_then(|gt| prepare_omnihd_owned(gt, results, &cfg)),
+        Protocol::OmniHd => {
+            load_gt_ego(&ds, &args.split).and_then(|gt| prepare_omnihd_owned(gt, results, &cfg))
+        }
     }
     .with_context(|| {
         format!(

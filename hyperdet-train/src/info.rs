@@ -1,7 +1,8 @@
-//! `hyperdet info`: a summary of a TruckScenes-format dataset.
+//! `hyperdet info`: a summary of a dataset (TruckScenes or OmniHD-Scenes format; classes and
+//! category mapping are the dataset's own protocol's).
 
 use hyperdet_data::Dataset;
-use hyperdet_data::truckscenes::categories::{DETECTION_CLASSES, category_to_detection_name};
+use hyperdet_data::dataset::DatasetFormat;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -18,6 +19,8 @@ pub struct SensorInfo {
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct DatasetInfo {
     pub root: String,
+    /// `truckscenes` or `omnihd`.
+    pub format: String,
     pub version: String,
     pub scenes: usize,
     pub keyframes: usize,
@@ -26,7 +29,8 @@ pub struct DatasetInfo {
     pub instances: usize,
     pub annotations: usize,
     pub sensors: Vec<SensorInfo>,
-    /// Annotations per detection class (all 12, zeros included).
+    /// Annotations per detection class (all of the protocol's, zeros included: TruckScenes 12,
+    /// OmniHD 4).
     pub annotations_per_class: BTreeMap<String, usize>,
     /// Annotations of categories that map to no detection class, per category.
     pub unmapped_categories: BTreeMap<String, usize>,
@@ -64,7 +68,8 @@ pub fn summarize(ds: &Dataset) -> DatasetInfo {
     }
     let mut sensors: Vec<SensorInfo> = per_sensor.into_values().collect();
     sensors.sort_by(|a, b| (&a.modality, &a.channel).cmp(&(&b.modality, &b.channel)));
-    let mut per_class: BTreeMap<String, usize> = DETECTION_CLASSES
+    let mut per_class: BTreeMap<String, usize> = ds
+        .detection_classes()
         .iter()
         .map(|c| (c.to_string(), 0))
         .collect();
@@ -79,7 +84,7 @@ pub fn summarize(ds: &Dataset) -> DatasetInfo {
             .category(&inst.category_token)
             .expect("checked reference")
             .name;
-        match category_to_detection_name(cat) {
+        match ds.category_class(cat) {
             Some(c) => *per_class.entry(c.to_string()).or_default() += 1,
             None => *unmapped.entry(cat.clone()).or_default() += 1,
         }
@@ -99,6 +104,11 @@ pub fn summarize(ds: &Dataset) -> DatasetInfo {
         .collect();
     DatasetInfo {
         root: ds.root().display().to_string(),
+        format: match ds.format() {
+            DatasetFormat::TruckScenes => "truckscenes",
+            DatasetFormat::OmniHd => "omnihd",
+        }
+        .into(),
         version: ds.version().to_string(),
         scenes: t.scene.len(),
         keyframes: t.sample.len(),
@@ -118,6 +128,7 @@ pub fn render(info: &DatasetInfo) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(s, "dataset    {}", info.root);
+    let _ = writeln!(s, "format     {}", info.format);
     let _ = writeln!(s, "version    {}", info.version);
     let _ = writeln!(s, "scenes     {}", info.scenes);
     let _ = writeln!(s, "keyframes  {}", info.keyframes);
@@ -140,7 +151,12 @@ pub fn render(info: &DatasetInfo) -> String {
         );
     }
     let _ = writeln!(s, "\nannotations per class");
-    for c in DETECTION_CLASSES {
+    let classes: &[&str] = if info.format == "omnihd" {
+        &hyperdet_data::omnihd::DETECTION_CLASSES
+    } else {
+        &hyperdet_data::truckscenes::categories::DETECTION_CLASSES
+    };
+    for &c in classes {
         let _ = writeln!(
             s,
             "  {:<16} {:>8}",

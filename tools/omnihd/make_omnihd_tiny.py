@@ -146,8 +146,9 @@ def main():
         2: ("pedestrian", [6.0, -5.0, 0.9], [0.7, 0.8, 1.7], 1.2, [0.0, 0.3, 0.0]),
         3: ("bus", [-20.0, 4.0, 1.5], [11.0, 2.6, 3.1], -3.0, [0.8, 0.0, 0.0]),
         4: ("cyclist", [25.0, -12.0, 0.9], [1.8, 0.6, 1.6], 2.0, [0.0, 0.0, 0.0]),
+        5: ("rider", [-8.0, 9.0, 0.9], [1.9, 0.9, 1.6], -1.0, [0.5, -0.5, 0.0]),
     }
-    present = {0: [1, 2, 3], 2: [1, 2, 4], 4: [1, 3]}
+    present = {0: [1, 2, 3, 5], 2: [1, 2, 4, 5], 4: [1, 3, 5]}
     centres_global = {}
     for j, k in enumerate(KEYFRAMES):
         tok = sync_tokens[k]
@@ -170,7 +171,8 @@ def main():
     # Expected boxes, velocity by the devkit's box_velocity (centred difference in the global
     # frame between the neighbouring samples, matched by track id, times as its
     # `1e-6 * int(token)`; into the ego frame via global_to_ego).
-    cls = {"suv": "car", "pedestrian": "pedestrian", "bus": "large_vehicle", "cyclist": None}
+    cls = {"suv": "car", "pedestrian": "pedestrian", "bus": "large_vehicle", "cyclist": None,
+           "rider": "rider"}
     for j, k in enumerate(KEYFRAMES):
         tok = sync_tokens[k]
         prev = sync_tokens[KEYFRAMES[j - 1]] if j > 0 else None

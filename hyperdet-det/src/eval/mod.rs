@@ -21,6 +21,7 @@ pub mod error;
 pub mod measures;
 mod numpy_compat;
 pub mod omnihd;
+pub mod omnihd_gt;
 mod ordered_map;
 pub mod submission;
 mod submission_fast;
@@ -35,6 +36,7 @@ pub use omnihd::{
     evaluate_omnihd, evaluate_omnihd_owned, load_gt_truckscenes_ego, prepare_omnihd,
     prepare_omnihd_owned,
 };
+pub use omnihd_gt::{load_gt_ego, load_gt_omnihd};
 pub use submission::{Meta, Submission, validate_predictions};
 pub use summary::{ClassSummary, Summary};
 pub use truckscenes::{

@@ -6,9 +6,10 @@
 //! bicycle-rack filter, and predictions are *not* moved: their `translation` is already the
 //! ego-frame centre (`ego_translation = translation`, as the devkit sets it).
 //!
-//! Ground truth comes as [`EvalBoxes`] from whatever loads the OmniHD annotations (their
-//! category mapped by [`category_to_class`]), or, for a dataset in the TruckScenes format
-//! (the synthetic world, say), from [`load_gt_truckscenes_ego`].
+//! Ground truth comes as [`EvalBoxes`] from the OmniHD annotations of an OmniHD-format root
+//! ([`super::omnihd_gt::load_gt_omnihd`], their category mapped by [`category_to_class`]), or,
+//! for a dataset in the TruckScenes format (the synthetic world, say), from
+//! [`load_gt_truckscenes_ego`].
 
 use super::boxes::{EvalBox, EvalBoxes};
 use super::config::DetectionConfig;
@@ -19,16 +20,9 @@ use super::summary::Summary;
 use super::truckscenes::{SampleIndex, category_of, check_sample_sets, split_samples};
 use hyperdet_data::Dataset;
 
-/// The devkit's `category_to_detection_name`: OmniHD category -> evaluated class.
-pub fn category_to_class(category: &str) -> Option<&'static str> {
-    Some(match category {
-        "car" | "suv" | "van" | "tricyclist" | "handcart" => "car",
-        "truck" | "light_truck" | "bus" | "engineering_vehicle" | "trailer" => "large_vehicle",
-        "rider" => "rider",
-        "pedestrian" => "pedestrian",
-        _ => return None,
-    })
-}
+/// The devkit's `category_to_detection_name`: OmniHD category -> evaluated class (the
+/// reader's mapping, [`hyperdet_data::omnihd::category_to_class`]).
+pub use hyperdet_data::omnihd::category_to_class;
 
 /// The OmniHD class of a TruckScenes annotation (our choice; the OmniHD devkit has no such
 /// mapping): `vehicle.car` -> car; `vehicle.truck`, `vehicle.bus.*`, `vehicle.trailer`,

@@ -1,0 +1,195 @@
+//! `hyperdet info` and `hyperdet eval --protocol omnihd` on an OmniHD-format root: the
+//! independent tiny fixture of `hyperdet-data/tests/fixtures/omnihd_tiny` (written by
+//! `tools/omnihd/make_omnihd_tiny.py`), its expected boxes turned into predictions. Numbers are
+//! derived by hand in the comments.
+
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn hyperdet() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_hyperdet"))
+}
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../hyperdet-data/tests/fixtures/omnihd_tiny")
+}
+
+fn expected() -> Value {
+    serde_json::from_str(&std::fs::read_to_string(fixture().join("expected.json")).unwrap())
+        .unwrap()
+}
+
+fn eval(results: &Path) -> Output {
+    hyperdet()
+        .arg("eval")
+        .arg("--data")
+        .arg(fixture())
+        .args(["--split", "train", "--protocol", "omnihd", "--json"])
+        .arg("--results")
+        .arg(results)
+        .output()
+        .unwrap()
+}
+
+/// One prediction per visible, evaluated ground-truth box of the fixture, exactly on it;
+/// `edit(class, box)` may move or drop it (`None`).
+fn predictions(mut edit: impl FnMut(&str, Value) -> Option<Value>) -> Value {
+    let mut results = serde_json::Map::new();
+    for s in expected()["samples"].as_array().unwrap() {
+        let token = s["token"].as_str().unwrap();
+        let mut boxes = Vec::new();
+        for b in s["boxes"].as_array().unwrap() {
+            let Some(class) = b["class"].as_str() else {
+                continue;
+            };
+            if b["visibility"] != 1 {
+                continue;
+            }
+            let half = b["yaw"].as_f64().unwrap() / 2.0;
+            let v = |k: usize| b["velocity_ego"][k].as_f64().unwrap_or(0.0);
+            let p = json!({
+                "sample_token": token,
+                "translation": b["center"],
+                "size": b["wlh"],
+                "rotation": [half.cos(), 0.0, 0.0, half.sin()],
+                "velocity": [v(0), v(1)],
+                "detection_name": class,
+                "detection_score": 1.0,
+                "attribute_name": "",
+            });
+            if let Some(p) = edit(class, p) {
+                boxes.push(p);
+            }
+        }
+        results.insert(token.into(), Value::Array(boxes));
+    }
+    json!({"meta": {"use_radar": true}, "results": results})
+}
+
+fn near(x: &Value, e: f64) -> bool {
+    x.as_f64().is_some_and(|x| (x - e).abs() < 1e-9)
+}
+
+#[test]
+fn info_on_an_omnihd_root() {
+    let out = hyperdet()
+        .args(["info", "--json"])
+        .arg(fixture())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["format"], "omnihd");
+    assert_eq!(v["version"], "v1.0-trainval");
+    assert_eq!(
+        (v["scenes"].as_u64(), v["keyframes"].as_u64()),
+        (Some(1), Some(3))
+    );
+    // Boxes: suv x3, pedestrian x2, bus x2, rider x3, cyclist x1 (not evaluated).
+    assert_eq!(v["annotations"], 11);
+    let per = &v["annotations_per_class"];
+    assert_eq!(
+        (
+            &per["car"],
+            &per["pedestrian"],
+            &per["large_vehicle"],
+            &per["rider"]
+        ),
+        (&json!(3), &json!(2), &json!(2), &json!(3))
+    );
+    assert_eq!(per.as_object().unwrap().len(), 4);
+    assert_eq!(v["unmapped_categories"]["cyclist"], 1);
+    // Six radars (5 readings each) and the LiDAR (5 readings, 3 of them keyframes).
+    let sensors = v["sensors"].as_array().unwrap();
+    assert_eq!(sensors.len(), 7);
+    let lidar = sensors
+        .iter()
+        .find(|s| s["channel"] == "lidar_top_compensation")
+        .unwrap();
+    assert_eq!(
+        (&lidar["keyframes"], &lidar["sweeps"]),
+        (&json!(3), &json!(2))
+    );
+    assert_eq!(v["splits"]["train"], 1);
+    let out = hyperdet().arg("info").arg(fixture()).output().unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("omnihd")
+            && text.contains("large_vehicle")
+            && text.contains("radar_left_back"),
+        "{text}"
+    );
+}
+
+#[test]
+fn perfect_predictions_score_map_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let results = tmp.path().join("perfect.json");
+    std::fs::write(&results, predictions(|_, p| Some(p)).to_string()).unwrap();
+    let out = eval(&results);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(near(&v["mean_ap"], 1.0), "{}", v["mean_ap"]);
+    for k in ["trans_err", "scale_err", "orient_err"] {
+        assert!(near(&v["tp_errors"][k], 0.0), "{k}: {}", v["tp_errors"][k]);
+    }
+    assert_eq!(v["score_name"], "ODS");
+}
+
+#[test]
+fn hand_computed_case() {
+    // car, rider: exact (AP 1 at every threshold). pedestrian: its one visible box (sample 0;
+    // the sample-1 box has visibility 0 and is not evaluated) predicted 1.5 m off: matched at
+    // 2, 3, 4 m, not at 1 m -> AP 3/4, translation error 1.5. large_vehicle: not predicted ->
+    // AP 0. mAP = (1 + 3/4 + 0 + 1) / 4 = 0.6875. A car far outside the region (x = 70 m) with
+    // a lower score would cost car precision if it were not filtered.
+    let mut pred = predictions(|class, mut p| match class {
+        "large_vehicle" => None,
+        "pedestrian" => {
+            p["translation"][0] = json!(p["translation"][0].as_f64().unwrap() + 1.5);
+            Some(p)
+        }
+        _ => Some(p),
+    });
+    let first = pred["results"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .next()
+        .unwrap()
+        .clone();
+    let mut far = pred["results"][&first][0].clone();
+    far["translation"] = json!([70.0, 0.0, 1.0]);
+    far["detection_name"] = json!("car");
+    far["detection_score"] = json!(0.5);
+    pred["results"][&first].as_array_mut().unwrap().push(far);
+    let tmp = tempfile::tempdir().unwrap();
+    let results = tmp.path().join("hand.json");
+    std::fs::write(&results, pred.to_string()).unwrap();
+    let out = eval(&results);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(near(&v["mean_ap"], 0.6875), "{}", v["mean_ap"]);
+    let ap = &v["label_aps"];
+    assert!(near(&ap["pedestrian"]["1.0"], 0.0) && near(&ap["pedestrian"]["2.0"], 1.0));
+    assert!(near(&ap["large_vehicle"]["4.0"], 0.0) && near(&ap["car"]["1.0"], 1.0));
+    assert!(
+        near(&v["label_tp_errors"]["pedestrian"]["trans_err"], 1.5),
+        "{}",
+        v["label_tp_errors"]
+    );
+    assert!(near(&v["label_tp_errors"]["car"]["trans_err"], 0.0));
+}
