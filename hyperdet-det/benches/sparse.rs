@@ -1,5 +1,6 @@
 //! Speed of the sparse convolution formulations (ALGORITHMS.md section 7: (a) rule book per
-//! offset, (a) batched, (b) neighbour table) at radar layer sizes, forward (inference device)
+//! offset on host buffers (`rulebook`; for forward + backward one autodiff operation) and as
+//! burn tensor ops (`rulebook_ops`), (a) batched, (b) neighbour table) at radar layer sizes, forward (inference device)
 //! and forward + backward (autodiff device), plus the rule-book build
 //! (`cargo bench -p hyperdet-det --bench sparse`; the resulting default is explained on
 //! `Formulation::default`).
@@ -152,9 +153,10 @@ fn layers() -> Vec<Layer> {
     ]
 }
 
-const FORMULATIONS: [(Formulation, &str); 3] = [
+const FORMULATIONS: [(Formulation, &str); 4] = [
     (Formulation::NeighbourTable, "table"),
     (Formulation::RuleBook, "rulebook"),
+    (Formulation::RuleBookOps, "rulebook_ops"),
     (Formulation::RuleBookBatched, "batched"),
 ];
 

@@ -21,9 +21,13 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const FORMULATIONS: [Formulation; 3] = [
+/// Every formulation; `RuleBook` on the autodiff device is one recorded operation whose
+/// forward and backward run on host buffers (the training path), `RuleBookOps` the same rules
+/// as burn tensor ops: both are held against the dense references, gradients included.
+const FORMULATIONS: [Formulation; 4] = [
     Formulation::NeighbourTable,
     Formulation::RuleBook,
+    Formulation::RuleBookOps,
     Formulation::RuleBookBatched,
 ];
 

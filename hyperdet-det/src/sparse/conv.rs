@@ -8,7 +8,11 @@
 //!   neighbour table (inactive cells read an appended zero row) and one matmul with the weight
 //!   as `[K * C_in, C_out]`; the gather's backward is the scatter-add.
 //! - [`Formulation::RuleBook`], (a) as spconv runs it: per kernel offset, gather its input rows,
-//!   multiply by `W_k`, scatter-add into its output rows (about 3 K ops).
+//!   multiply by `W_k`, scatter-add into its output rows. On the CPU backend this runs on host
+//!   buffers ([`super::host`]), for training as one autodiff operation whose backward runs the
+//!   same rules ([`super::grad`]); elsewhere as [`Formulation::RuleBookOps`].
+//! - [`Formulation::RuleBookOps`], (a) in burn tensor ops on any backend: about 3 K ops
+//!   (select, matmul, select-assign per offset), each recorded for autodiff.
 //! - [`Formulation::RuleBookBatched`], (a) in three ops: the pairs of every offset padded to
 //!   the largest offset and multiplied in one batched matmul `[K, width, C_in] x [K, C_in, C_out]`.
 //!
@@ -30,8 +34,11 @@ use super::tensor::SparseTensor;
 pub enum Formulation {
     /// (b): one gather through the neighbour table and one matmul.
     NeighbourTable,
-    /// (a): gather, matmul and scatter-add per kernel offset.
+    /// (a): gather, matmul and scatter-add per kernel offset, on host buffers where the
+    /// backend is the CPU one (forward and backward), as [`Formulation::RuleBookOps`] elsewhere.
     RuleBook,
+    /// (a) as burn tensor ops (any backend; the autodiff graph records each op).
+    RuleBookOps,
     /// (a) batched: the offsets' pairs padded to one width, one batched matmul.
     RuleBookBatched,
 }
@@ -278,9 +285,12 @@ impl SparseConv {
         } else {
             match formulation {
                 Formulation::NeighbourTable => neighbour_table(x, weight, &rules),
-                // Without autodiff no gradient can be asked for: the host path.
+                // Without autodiff no gradient can be asked for: the host forward.
                 Formulation::RuleBook if !x.is_autodiff() => per_offset_host(x, weight, &rules),
-                Formulation::RuleBook => per_offset(x, weight, &rules),
+                // With autodiff: one recorded operation, forward and backward on the host.
+                Formulation::RuleBook => super::grad::per_offset(&x, &weight, &rules)
+                    .unwrap_or_else(|| per_offset(x, weight, &rules)),
+                Formulation::RuleBookOps => per_offset(x, weight, &rules),
                 Formulation::RuleBookBatched => batched(x, weight, &rules),
             }
         };

@@ -1,28 +1,37 @@
-//! The inference path of formulation (a) on host memory: the same gather -> matmul ->
-//! scatter-add per kernel offset as [`super::conv`]'s burn ops, run on plain `f32` buffers
-//! with the matrix kernels burn's CPU backend itself uses (the `gemm` crate), reusing one
-//! gather buffer and one product buffer for every offset. It runs only where no gradient can
-//! be asked for (a tensor without autodiff): there it saves the per-op allocations, zeroing,
-//! index conversions and row-by-row copies of the tensor path, which cost about as much as the
-//! multiplications themselves at radar sparsity (`hyperdet bench det`).
+//! Formulation (a) on host memory: the gather -> matmul -> scatter-add per kernel offset of
+//! [`super::conv`]'s burn ops, run on plain `f32` buffers with the matrix kernels burn's CPU
+//! backend itself uses (the `gemm` crate), one gather buffer and one product buffer reused for
+//! every offset. The forward serves inference (a tensor without autodiff) and, with the two
+//! backward products below, the training path ([`super::grad`]: one autodiff operation per
+//! layer). For `out = x W_c + sum_k scatter_k(gather_k(x) W_k)` (`W_c` the centre offset of a
+//! submanifold layer, every site to itself):
+//! - `dX = dOut W_c^T + sum_k scatter_k'(gather_k'(dOut) W_k^T)`, the pairs read backwards
+//!   (gather the output rows, scatter into the input rows);
+//! - `dW_c = X^T dOut`, `dW_k = gather_k(X)^T gather_k'(dOut)`.
+//!
+//! Against the tensor path this saves the per-op allocations, zeroing, index conversions and
+//! row-by-row copies, which cost about as much as the multiplications at radar sparsity.
 
 use super::rules::HostRule;
 
-/// `dst[m x n] = a[m x k] * b[k x n]` (or `dst += ...` with `accumulate`), all row-major and
-/// contiguous.
+/// `dst[m x n] = op(a) op(b)` (or `dst += ...`), `op(a)` `[m x k]` and `op(b)` `[k x n]`, where
+/// a transposed operand is stored row-major as its transpose (`a` as `[k x m]`, `b` as
+/// `[n x k]`); `dst` row-major and contiguous.
 ///
 /// # Panics
-/// If a slice is shorter than its matrix (callers size them from the same dimensions).
-pub(crate) fn matmul_into(
+/// If a slice is shorter than its matrix.
+fn gemm_into(
     dst: &mut [f32],
     a: &[f32],
+    a_transposed: bool,
     b: &[f32],
+    b_transposed: bool,
     [m, k, n]: [usize; 3],
     accumulate: bool,
 ) {
     assert!(
         dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n,
-        "matmul_into: buffers smaller than [{m} x {k}] x [{k} x {n}]"
+        "gemm_into: buffers smaller than [{m} x {k}] x [{k} x {n}]"
     );
     if m == 0 || n == 0 {
         return;
@@ -33,10 +42,13 @@ pub(crate) fn matmul_into(
         }
         return;
     }
-    // SAFETY: the three pointers address row-major matrices of the asserted sizes (row stride
-    // = columns, column stride 1) inside live slices; `dst` is borrowed mutably, so it overlaps
-    // neither input. `gemm` computes dst = alpha * dst + beta * a b, reading dst only when
-    // `read_dst` is set.
+    // (column stride, row stride) of each operand as stored.
+    let (a_cs, a_rs) = if a_transposed { (m, 1) } else { (1, k) };
+    let (b_cs, b_rs) = if b_transposed { (k, 1) } else { (1, n) };
+    // SAFETY: the three pointers address matrices of the asserted sizes inside live slices,
+    // with the strides of their row-major storage (or of its transpose); `dst` is borrowed
+    // mutably, so it overlaps neither input. `gemm` computes dst = alpha * dst + beta * a b,
+    // reading dst only when `read_dst` is set.
     unsafe {
         gemm::gemm(
             m,
@@ -47,11 +59,11 @@ pub(crate) fn matmul_into(
             n as isize,
             accumulate,
             a.as_ptr(),
-            1,
-            k as isize,
+            a_cs as isize,
+            a_rs as isize,
             b.as_ptr(),
-            1,
-            n as isize,
+            b_cs as isize,
+            b_rs as isize,
             1.0,
             1.0,
             false,
@@ -62,75 +74,263 @@ pub(crate) fn matmul_into(
     }
 }
 
+/// Which way a rule book is run: the layer (gather input rows, scatter into output rows,
+/// `W_k`) or its input gradient (gather output rows, scatter into input rows, `W_k^T`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Direction {
+    Forward,
+    InputGrad,
+}
+
 /// The layer's output `[n_out, cout]` (without bias) from the input `x [n_in, cin]`, the
 /// weight `w [K, cin, cout]`, the centre offset of a submanifold layer (`identity`: every site
 /// to itself) and the other offsets' pairs.
 pub(crate) fn per_offset(
     x: &[f32],
     w: &[f32],
-    [n_in, cin, cout]: [usize; 3],
+    dims: [usize; 3],
     n_out: usize,
     identity: Option<usize>,
     rules: &[HostRule],
 ) -> Vec<f32> {
-    let pairs: usize = rules.iter().map(|r| r.input.len()).sum();
-    let macs = (pairs + if identity.is_some() { n_in } else { 0 }) * cin * cout;
-    if macs >= PARALLEL_MACS && rules.len() >= 2 && rayon::current_num_threads() > 1 {
-        // Two halves of the offsets (by pairs) into two outputs, then their sum.
-        let mut acc = 0;
-        let split = rules
-            .iter()
-            .position(|r| {
-                acc += r.input.len();
-                2 * acc >= pairs
-            })
-            .map_or(rules.len() - 1, |p| p + 1)
-            .clamp(1, rules.len() - 1);
-        let (a, b) = rules.split_at(split);
-        let (mut out, other) = rayon::join(
-            || per_offset_serial(x, w, [n_in, cin, cout], n_out, identity, a),
-            || per_offset_serial(x, w, [n_in, cin, cout], n_out, None, b),
-        );
-        for (o, v) in out.iter_mut().zip(&other) {
-            *o += v;
-        }
-        return out;
-    }
-    per_offset_serial(x, w, [n_in, cin, cout], n_out, identity, rules)
+    run_rules(Direction::Forward, x, w, dims, n_out, identity, rules)
 }
 
-/// Multiply-adds above which [`per_offset`] splits its offsets over two threads.
-const PARALLEL_MACS: usize = 2_000_000;
-
-fn per_offset_serial(
-    x: &[f32],
+/// The input gradient `dX [n_in, cin]` of [`per_offset`] from the output gradient
+/// `dout [n_out, cout]` (same weight, dimensions and rules).
+pub(crate) fn per_offset_input_grad(
+    dout: &[f32],
     w: &[f32],
     [n_in, cin, cout]: [usize; 3],
     n_out: usize,
     identity: Option<usize>,
     rules: &[HostRule],
 ) -> Vec<f32> {
-    let mut out = vec![0.0f32; n_out * cout];
+    run_rules(
+        Direction::InputGrad,
+        dout,
+        w,
+        [n_out, cin, cout],
+        n_in,
+        identity,
+        rules,
+    )
+}
+
+/// Both gradients of [`per_offset`], `(dX [n_in, cin], dW [K, cin, cout])`, each only where
+/// asked for; with two threads and enough work they run side by side.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn per_offset_grads(
+    x: &[f32],
+    w: &[f32],
+    dout: &[f32],
+    dims: [usize; 3],
+    n_out: usize,
+    identity: Option<usize>,
+    rules: &[HostRule],
+    [want_x, want_w]: [bool; 2],
+) -> (Option<Vec<f32>>, Option<Vec<f32>>) {
+    let [n_in, cin, cout] = dims;
+    let kernel = w.len() / (cin * cout).max(1);
+    match (want_x, want_w) {
+        (true, true) if macs(dims, identity, rules) >= PARALLEL_MACS && parallel() => {
+            // The two gradients side by side, each on one thread.
+            let (dx, dw) = rayon::join(
+                || {
+                    run_rules_serial(
+                        Direction::InputGrad,
+                        dout,
+                        w,
+                        [n_out, cin, cout],
+                        n_in,
+                        identity,
+                        rules,
+                    )
+                },
+                || weight_grad_serial(x, dout, dims, kernel, identity, rules),
+            );
+            (Some(dx), Some(dw))
+        }
+        _ => (
+            want_x.then(|| per_offset_input_grad(dout, w, dims, n_out, identity, rules)),
+            want_w.then(|| per_offset_weight_grad(x, dout, dims, kernel, identity, rules)),
+        ),
+    }
+}
+
+/// Multiply-adds of one pass over the rules (forward, or either gradient).
+fn macs([n_in, cin, cout]: [usize; 3], identity: Option<usize>, rules: &[HostRule]) -> usize {
+    let pairs: usize = rules.iter().map(|r| r.input.len()).sum();
+    (pairs + if identity.is_some() { n_in } else { 0 }) * cin * cout
+}
+
+fn parallel() -> bool {
+    rayon::current_num_threads() > 1
+}
+
+/// The weight gradient `dW [K, cin, cout]` of [`per_offset`]: `x^T dout` at the centre offset,
+/// `gather(x)^T gather(dout)` at every other offset with pairs, zero elsewhere. With two
+/// threads and enough work, the offsets are split in two halves (each writes its own blocks).
+pub(crate) fn per_offset_weight_grad(
+    x: &[f32],
+    dout: &[f32],
+    dims: [usize; 3],
+    kernel: usize,
+    identity: Option<usize>,
+    rules: &[HostRule],
+) -> Vec<f32> {
+    let block = dims[1] * dims[2];
+    if macs(dims, identity, rules) >= PARALLEL_MACS && rules.len() >= 2 && parallel() {
+        // Offsets are distinct, so each half writes disjoint blocks: two copies of dW, each
+        // complete for its half, added (the other half's blocks are zero there).
+        let split = split_by_pairs(rules);
+        let (a, b) = rules.split_at(split);
+        let (mut first, second) = rayon::join(
+            || weight_grad_serial(x, dout, dims, kernel, identity, a),
+            || weight_grad_serial(x, dout, dims, kernel, None, b),
+        );
+        for r in b {
+            let o = r.offset * block;
+            first[o..o + block].copy_from_slice(&second[o..o + block]);
+        }
+        return first;
+    }
+    weight_grad_serial(x, dout, dims, kernel, identity, rules)
+}
+
+fn weight_grad_serial(
+    x: &[f32],
+    dout: &[f32],
+    [n_in, cin, cout]: [usize; 3],
+    kernel: usize,
+    identity: Option<usize>,
+    rules: &[HostRule],
+) -> Vec<f32> {
+    let block = cin * cout;
+    let mut dw = vec![0.0f32; kernel * block];
+    if let Some(c) = identity {
+        gemm_into(
+            &mut dw[c * block..(c + 1) * block],
+            x,
+            true,
+            dout,
+            false,
+            [cin, n_in, cout],
+            false,
+        );
+    }
+    let widest = rules.iter().map(|r| r.input.len()).max().unwrap_or(0);
+    let mut gx = vec![0.0f32; widest * cin];
+    let mut gd = vec![0.0f32; widest * cout];
+    for r in rules {
+        let np = r.input.len();
+        gather(&mut gx, x, &r.input, cin);
+        gather(&mut gd, dout, &r.output, cout);
+        gemm_into(
+            &mut dw[r.offset * block..(r.offset + 1) * block],
+            &gx,
+            true,
+            &gd,
+            false,
+            [cin, np, cout],
+            false,
+        );
+    }
+    dw
+}
+
+/// The first offset of the second half when the rules are split in two by pairs.
+fn split_by_pairs(rules: &[HostRule]) -> usize {
+    let pairs: usize = rules.iter().map(|r| r.input.len()).sum();
+    let mut acc = 0;
+    rules
+        .iter()
+        .position(|r| {
+            acc += r.input.len();
+            2 * acc >= pairs
+        })
+        .map_or(rules.len() - 1, |p| p + 1)
+        .clamp(1, rules.len() - 1)
+}
+
+/// One pass over the rules in `direction`: `src [n_src, c_src]` to `[n_dst, c_dst]`, where
+/// `dims = [n_src, cin, cout]` and `(c_src, c_dst)` is `(cin, cout)` forward and
+/// `(cout, cin)` for the input gradient. With two threads and enough work, two halves of the
+/// offsets (by pairs) into two outputs, then their sum.
+fn run_rules(
+    direction: Direction,
+    src: &[f32],
+    w: &[f32],
+    dims: [usize; 3],
+    n_dst: usize,
+    identity: Option<usize>,
+    rules: &[HostRule],
+) -> Vec<f32> {
+    if macs(dims, identity, rules) >= PARALLEL_MACS && rules.len() >= 2 && parallel() {
+        let (a, b) = rules.split_at(split_by_pairs(rules));
+        let (mut out, other) = rayon::join(
+            || run_rules_serial(direction, src, w, dims, n_dst, identity, a),
+            || run_rules_serial(direction, src, w, dims, n_dst, None, b),
+        );
+        for (o, v) in out.iter_mut().zip(&other) {
+            *o += v;
+        }
+        return out;
+    }
+    run_rules_serial(direction, src, w, dims, n_dst, identity, rules)
+}
+
+/// Multiply-adds above which a pass splits its offsets over two threads.
+const PARALLEL_MACS: usize = 2_000_000;
+
+fn run_rules_serial(
+    direction: Direction,
+    src: &[f32],
+    w: &[f32],
+    [n_src, cin, cout]: [usize; 3],
+    n_dst: usize,
+    identity: Option<usize>,
+    rules: &[HostRule],
+) -> Vec<f32> {
+    let backward = direction == Direction::InputGrad;
+    let (c_src, c_dst) = if backward { (cout, cin) } else { (cin, cout) };
+    let mut out = vec![0.0f32; n_dst * c_dst];
+    // `W_k` is stored `[cin, cout]`: as stored forward, transposed for the input gradient.
     let weight = |k: usize| &w[k * cin * cout..(k + 1) * cin * cout];
     if let Some(c) = identity {
         // A submanifold layer's output sites are its input sites, row for row.
-        debug_assert_eq!(n_in, n_out);
-        matmul_into(&mut out, x, weight(c), [n_out, cin, cout], false);
-    }
-    let widest = rules.iter().map(|r| r.input.len()).max().unwrap_or(0);
-    let mut gathered = vec![0.0f32; widest * cin];
-    let mut product = vec![0.0f32; widest * cout];
-    for r in rules {
-        let np = r.input.len();
-        gather(&mut gathered, x, &r.input, cin);
-        matmul_into(
-            &mut product,
-            &gathered,
-            weight(r.offset),
-            [np, cin, cout],
+        debug_assert_eq!(n_src, n_dst);
+        gemm_into(
+            &mut out,
+            src,
+            false,
+            weight(c),
+            backward,
+            [n_dst, c_src, c_dst],
             false,
         );
-        scatter_add(&mut out, &product, &r.output, cout);
+    }
+    let widest = rules.iter().map(|r| r.input.len()).max().unwrap_or(0);
+    let mut gathered = vec![0.0f32; widest * c_src];
+    let mut product = vec![0.0f32; widest * c_dst];
+    for r in rules {
+        let (from, to) = if backward {
+            (&r.output, &r.input)
+        } else {
+            (&r.input, &r.output)
+        };
+        let np = from.len();
+        gather(&mut gathered, src, from, c_src);
+        gemm_into(
+            &mut product,
+            &gathered,
+            false,
+            weight(r.offset),
+            backward,
+            [np, c_src, c_dst],
+            false,
+        );
+        scatter_add(&mut out, &product, to, c_dst);
     }
     out
 }
@@ -194,17 +394,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn matmul_into_by_hand() {
+    fn gemm_into_by_hand() {
         // [2 x 3] x [3 x 2]
         let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
         let b = [1.0, 0.5, -1.0, 2.0, 0.0, 1.0];
         let mut d = [10.0; 4];
-        matmul_into(&mut d, &a, &b, [2, 3, 2], false);
+        gemm_into(&mut d, &a, false, &b, false, [2, 3, 2], false);
         assert_eq!(d, [-1.0, 7.5, -1.0, 18.0]);
-        matmul_into(&mut d, &a, &b, [2, 3, 2], true);
+        gemm_into(&mut d, &a, false, &b, false, [2, 3, 2], true);
         assert_eq!(d, [-2.0, 15.0, -2.0, 36.0]);
         let mut e = [3.0; 4];
-        matmul_into(&mut e, &[], &[], [2, 0, 2], false);
+        gemm_into(&mut e, &[], false, &[], false, [2, 0, 2], false);
         assert_eq!(e, [0.0; 4]);
     }
 
@@ -258,7 +458,15 @@ mod tests {
             .build()
             .unwrap();
         let split = pool.install(|| per_offset(&x, &w, [n, cin, cout], n, Some(13), &rules));
-        let serial = per_offset_serial(&x, &w, [n, cin, cout], n, Some(13), &rules);
+        let serial = run_rules_serial(
+            Direction::Forward,
+            &x,
+            &w,
+            [n, cin, cout],
+            n,
+            Some(13),
+            &rules,
+        );
         for (a, b) in split.iter().zip(&serial) {
             assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
         }
@@ -290,5 +498,141 @@ mod tests {
         // With a centre offset (a submanifold layer): x W1 for every row plus the pairs.
         let out = per_offset(&x, &w, [2, 2, 2], 2, Some(1), &rules[1..]);
         assert_eq!(out, vec![1.0 + 6.0, 2.0 + 8.0, 3.0, 4.0]);
+    }
+
+    /// Random pairs for `k` offsets over `n_in` inputs and `n_out` outputs (each offset's
+    /// outputs distinct, as in a real rule book), the centre offset `k / 2` left out.
+    fn random_rules(k: usize, n_in: usize, n_out: usize, seed: u64) -> Vec<HostRule> {
+        use rand::seq::SliceRandom;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..k)
+            .filter(|&o| o != k / 2)
+            .filter_map(|offset| {
+                let mut outs: Vec<u32> = (0..n_out as u32).collect();
+                outs.shuffle(&mut rng);
+                outs.truncate(rng.random_range(0..=n_out));
+                outs.sort_unstable();
+                let input = outs
+                    .iter()
+                    .map(|_| rng.random_range(0..n_in as u32))
+                    .collect();
+                (!outs.is_empty()).then_some(HostRule {
+                    offset,
+                    input,
+                    output: outs,
+                })
+            })
+            .collect()
+    }
+
+    fn values(n: usize, seed: usize) -> Vec<f32> {
+        (0..n)
+            .map(|i| (((i + seed) * 2654435761) % 2001) as f32 / 1000.0 - 1.0)
+            .collect()
+    }
+
+    /// `L = sum(out * R)` is linear in `x` and in `w` separately, so central differences of the
+    /// forward (step 0.5, in f64 sums) are exact but for rounding: the analytic gradients of a
+    /// submanifold-like (centre offset) and a regular-like (no centre) layer must match them.
+    #[test]
+    fn gradients_match_central_differences() {
+        for (identity, n_in, n_out) in [(Some(4usize), 23usize, 23usize), (None, 31, 17)] {
+            let (cin, cout, k) = (3usize, 5usize, 9usize);
+            let rules = random_rules(k, n_in, n_out, 11 + n_in as u64);
+            let x = values(n_in * cin, 1);
+            let w = values(k * cin * cout, 2);
+            let r = values(n_out * cout, 3);
+            let dims = [n_in, cin, cout];
+            let loss = |x: &[f32], w: &[f32]| -> f64 {
+                per_offset(x, w, dims, n_out, identity, &rules)
+                    .iter()
+                    .zip(&r)
+                    .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                    .sum()
+            };
+            let (gx, gw) =
+                per_offset_grads(&x, &w, &r, dims, n_out, identity, &rules, [true, true]);
+            let (gx, gw) = (gx.unwrap(), gw.unwrap());
+            let h = 0.5f32;
+            let check = |g: &[f32], v: &[f32], which: &str, bump: &dyn Fn(&[f32]) -> f64| {
+                for i in 0..v.len() {
+                    let mut p = v.to_vec();
+                    p[i] += h;
+                    let mut m = v.to_vec();
+                    m[i] -= h;
+                    let fd = (bump(&p) - bump(&m)) / (2.0 * f64::from(h));
+                    let got = f64::from(g[i]);
+                    assert!(
+                        (fd - got).abs() <= 1e-4 * (1.0 + fd.abs()),
+                        "{which}[{i}] ({identity:?}): analytic {got}, differences {fd}"
+                    );
+                }
+            };
+            check(&gx, &x, "dx", &|p| loss(p, &w));
+            check(&gw, &w, "dw", &|p| loss(&x, p));
+            // Offsets with no pairs (and no centre) have a zero gradient.
+            for o in 0..k {
+                if Some(o) != identity && !rules.iter().any(|r| r.offset == o) {
+                    assert!(
+                        gw[o * cin * cout..(o + 1) * cin * cout]
+                            .iter()
+                            .all(|&v| v == 0.0)
+                    );
+                }
+            }
+        }
+    }
+
+    /// The two-thread gradients (side by side, or each split by offsets) equal one pass.
+    #[test]
+    fn gradients_over_threads_equal_one_pass() {
+        let (n, cin, cout, k) = (3000usize, 32usize, 32usize, 27usize);
+        let rules = random_rules(k, n, n, 5);
+        let x = values(n * cin, 4);
+        let w = values(k * cin * cout, 5);
+        let d = values(n * cout, 6);
+        let dims = [n, cin, cout];
+        assert!(macs(dims, Some(13), &rules) >= PARALLEL_MACS);
+        let serial_x = run_rules_serial(Direction::InputGrad, &d, &w, dims, n, Some(13), &rules);
+        let serial_w = weight_grad_serial(&x, &d, dims, k, Some(13), &rules);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let both =
+            pool.install(|| per_offset_grads(&x, &w, &d, dims, n, Some(13), &rules, [true, true]));
+        let only_x =
+            pool.install(|| per_offset_grads(&x, &w, &d, dims, n, Some(13), &rules, [true, false]));
+        let only_w =
+            pool.install(|| per_offset_grads(&x, &w, &d, dims, n, Some(13), &rules, [false, true]));
+        assert!(only_x.1.is_none() && only_w.0.is_none());
+        for (got, want) in [
+            (both.0.unwrap(), &serial_x),
+            (both.1.unwrap(), &serial_w),
+            (only_x.0.unwrap(), &serial_x),
+            (only_w.1.unwrap(), &serial_w),
+        ] {
+            assert_eq!(got.len(), want.len());
+            for (a, b) in got.iter().zip(want) {
+                assert!((a - b).abs() <= 1e-3 * (1.0 + b.abs()), "{a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn transposed_operands_by_hand() {
+        // a = [[1, 2], [3, 4]] stored transposed as [[1, 3], [2, 4]]; b = I.
+        let at = [1.0, 3.0, 2.0, 4.0];
+        let id = [1.0, 0.0, 0.0, 1.0];
+        let mut d = [0.0; 4];
+        gemm_into(&mut d, &at, true, &id, false, [2, 2, 2], false);
+        assert_eq!(d, [1.0, 2.0, 3.0, 4.0]);
+        // b = [[0, 1], [1, 1]] stored transposed: [[0, 1], [1, 1]] (symmetric) -> use a
+        // non-symmetric one: b = [[1, 2], [0, 1]], stored as [[1, 0], [2, 1]].
+        let a = [1.0, 2.0, 3.0, 4.0];
+        let bt = [1.0, 0.0, 2.0, 1.0];
+        gemm_into(&mut d, &a, false, &bt, true, [2, 2, 2], false);
+        assert_eq!(d, [1.0, 4.0, 3.0, 10.0]);
     }
 }

@@ -5,7 +5,8 @@
 //! over [`Sites`]: `N` active cells `(batch, [z,] y, x)` of a grid. Layers:
 //! - [`SparseConv`] (built by [`SparseConvConfig`]): submanifold or regular (strided), 2D or
 //!   3D, any kernel / stride / padding / dilation; rules built once per indice key
-//!   ([`rules`]), three interchangeable [`Formulation`]s (default: (a) per offset);
+//!   ([`rules`]), four interchangeable [`Formulation`]s (default: (a) per offset, on host
+//!   buffers on the CPU backend, for inference and, as one autodiff operation, for training);
 //! - [`SparseBatchNorm`] over active sites, [`SparseTensor::relu`],
 //!   [`SparseTensor::add_residual`];
 //! - BEV: [`SparseTensor::to_dense`], [`SparseTensor::height_compression`] (CenterPoint),
@@ -17,6 +18,7 @@ pub mod bev;
 pub mod conv;
 pub mod error;
 pub mod geometry;
+mod grad;
 pub mod hash;
 mod host;
 pub mod norm;

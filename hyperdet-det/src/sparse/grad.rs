@@ -1,0 +1,180 @@
+//! Formulation (a) for training: a sparse convolution as ONE operation of burn's autodiff
+//! graph on the CPU backend (Flex), whose forward and backward both run the layer's rule book
+//! on host buffers ([`super::host`]: gather, `gemm`, scatter-add per kernel offset), instead of
+//! about three tensor ops per offset (select, matmul, select-assign), each with its own
+//! allocation, zeroing, index conversion and graph node, and as many again in the backward.
+//!
+//! The rule book is the one the layer's indice key already shares (built once per forward pass,
+//! its host pairs made once): the backward node holds an `Arc` to it, so the forward and the
+//! backward read the same pairs. Backward of `out = x W_c + sum_k scatter_k(gather_k(x) W_k)`
+//! (ALGORITHMS.md section 7): `dX = dOut W_c^T + sum_k scatter_k'(gather_k'(dOut) W_k^T)`,
+//! `dW_c = X^T dOut`, `dW_k = gather_k(X)^T gather_k'(dOut)`.
+//!
+//! burn 0.22 exposes this through its backend-extension API: `Tensor::try_into_primitive` gives
+//! the `Autodiff<Flex, C>` primitive of a tracked tensor, `Backward::prepare` /
+//! `OpsKind::{Tracked, UnTracked}` record the step, and `Gradients::{consume, register}` move
+//! the gradients in the backward. Tensors on another backend (or not `f32`) take the tensor
+//! path ([`super::conv`]).
+
+use std::sync::Arc;
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::{
+    BalancedCheckpointing, CheckpointStrategy, NoCheckpointing,
+};
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::{Autodiff, DispatchKindConversion, DispatchTensor, Flex};
+use burn::tensor::{DType, Tensor, TensorData};
+
+use super::rules::RuleBook;
+
+/// The layer's output `x W` through the rules (no bias), recorded as one autodiff step; `None`
+/// where `x` and `weight` are not tracked-capable `f32` tensors of the CPU backend.
+pub(crate) fn per_offset<const S: usize>(
+    x: &Tensor<2>,
+    weight: &Tensor<3>,
+    rules: &Arc<RuleBook<S>>,
+) -> Option<Tensor<2>> {
+    if x.dtype() != DType::F32 || weight.dtype() != DType::F32 {
+        return None;
+    }
+    // The device's checkpointing strategy fixes the autodiff backend's type parameter.
+    record::<NoCheckpointing, S>(x, weight, rules)
+        .or_else(|| record::<BalancedCheckpointing, S>(x, weight, rules))
+}
+
+/// The backward step's state: the forward operands (shared buffers, not copies) and the rules.
+#[derive(Clone)]
+struct ConvState<const S: usize> {
+    x: FlexTensor,
+    weight: FlexTensor,
+    rules: Arc<RuleBook<S>>,
+}
+
+impl<const S: usize> std::fmt::Debug for ConvState<S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ConvState")
+            .field("x", &self.x)
+            .field("weight", &self.weight)
+            .field("out_len", &self.rules.out_len())
+            .finish()
+    }
+}
+
+#[derive(Debug)]
+struct SparseConvBackward<const S: usize>;
+
+/// A contiguous `f32` view of a Flex tensor (a copy only where it is a strided view).
+fn host_f32(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(
+            t.to_contiguous()
+                .into_data()
+                .try_into_vec::<f32>()
+                .expect("an f32 tensor"),
+        ),
+    }
+}
+
+fn flex(v: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(v, shape))
+}
+
+fn flex3(v: Vec<f32>, shape: [usize; 3]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(v, shape))
+}
+
+/// `[n_in, cin, cout]` and the kernel volume of a layer from its operands.
+fn dims(x: &FlexTensor, weight: &FlexTensor) -> ([usize; 3], usize) {
+    let xs = x.layout().shape();
+    let ws = weight.layout().shape();
+    ([xs[0], xs[1], ws[2]], ws[0])
+}
+
+impl<const S: usize> Backward<Flex, 2> for SparseConvBackward<S> {
+    type State = ConvState<S>;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 2>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let [node_x, node_w] = ops.parents;
+        let dout = grads.consume::<Flex>(&ops.node);
+        let ConvState { x, weight, rules } = ops.state;
+        let (d, k) = dims(&x, &weight);
+        let (dx, dw) = {
+            let dout = host_f32(&dout);
+            let xs = host_f32(&x);
+            let ws = host_f32(&weight);
+            super::host::per_offset_grads(
+                &xs,
+                &ws,
+                &dout,
+                d,
+                rules.out_len(),
+                rules.geometry().identity_offset(),
+                rules.host_offset_pairs(),
+                [node_x.is_some(), node_w.is_some()],
+            )
+        };
+        if let (Some(node), Some(dx)) = (node_x, dx) {
+            grads.register::<Flex>(node.id, flex(dx, [d[0], d[1]]));
+        }
+        if let (Some(node), Some(dw)) = (node_w, dw) {
+            grads.register::<Flex>(node.id, flex3(dw, [k, d[1], d[2]]));
+        }
+    }
+}
+
+fn record<C, const S: usize>(
+    x: &Tensor<2>,
+    weight: &Tensor<3>,
+    rules: &Arc<RuleBook<S>>,
+) -> Option<Tensor<2>>
+where
+    C: CheckpointStrategy,
+    DispatchTensor: DispatchKindConversion<Autodiff<Flex, C>>,
+{
+    let xa = x.clone().try_into_primitive::<Autodiff<Flex, C>>().ok()?;
+    let wa = weight
+        .clone()
+        .try_into_primitive::<Autodiff<Flex, C>>()
+        .ok()?;
+    let xp = xa.primitive().clone();
+    let wp = wa.primitive().clone();
+    let (d, _) = dims(&xp, &wp);
+    let out = {
+        let xs = host_f32(&xp);
+        let ws = host_f32(&wp);
+        super::host::per_offset(
+            &xs,
+            &ws,
+            d,
+            rules.out_len(),
+            rules.geometry().identity_offset(),
+            rules.host_offset_pairs(),
+        )
+    };
+    let out = flex(out, [rules.out_len(), d[2]]);
+    let out = match SparseConvBackward::<S>
+        .prepare::<C>([xa.node(), wa.node()])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish(
+            ConvState {
+                x: xp,
+                weight: wp,
+                rules: Arc::clone(rules),
+            },
+            out,
+        ),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    };
+    Some(Tensor::from_primitive::<Autodiff<Flex, C>>(out))
+}
