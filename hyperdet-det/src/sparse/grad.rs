@@ -178,3 +178,55 @@ where
     };
     Some(Tensor::from_primitive::<Autodiff<Flex, C>>(out))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sparse::geometry::{ConvGeometry, ConvKind};
+    use crate::sparse::sites::Sites;
+    use burn::tensor::Device;
+
+    /// On the CPU autodiff device the layer is recorded as the host operation (not the tensor
+    /// fallback), and its gradients reach both operands: for a 1 x 1 kernel with `W = 2 I`,
+    /// `d sum(x W) / dx = 2` everywhere and `d / dW = column sums of x`.
+    #[test]
+    fn the_cpu_autodiff_device_takes_the_host_operation() {
+        let dev = Device::flex().autodiff();
+        let sites = Arc::new(Sites::<2>::from_byx(&[[0, 0, 0], [0, 1, 1]], [2, 2], 1).unwrap());
+        let g = ConvGeometry::<2>::resolve(ConvKind::Submanifold, &[1], &[1], &[0], &[1]).unwrap();
+        let rules = Arc::new(RuleBook::build(&sites, g).unwrap());
+        let x = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0], [2, 2]), &dev)
+            .require_grad();
+        let w = Tensor::<3>::from_data(
+            TensorData::new(vec![2.0f32, 0.0, 0.0, 2.0], [1, 2, 2]),
+            &dev,
+        )
+        .require_grad();
+        let out = per_offset(&x, &w, &rules).expect("the host operation on Flex autodiff");
+        assert_eq!(
+            out.clone().into_data().try_to_vec::<f32>().unwrap(),
+            vec![2.0, 4.0, 6.0, 8.0]
+        );
+        let grads = out.sum().backward();
+        let gx = x
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let gw = w
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert_eq!(gx, vec![2.0; 4]);
+        assert_eq!(gw, vec![4.0, 4.0, 6.0, 6.0]);
+        // Without autodiff there is no primitive of that backend: the caller's host forward.
+        let plain =
+            Tensor::<2>::from_data(TensorData::new(vec![1.0f32; 4], [2, 2]), &Device::flex());
+        let wp =
+            Tensor::<3>::from_data(TensorData::new(vec![1.0f32; 4], [1, 2, 2]), &Device::flex());
+        assert!(per_offset(&plain, &wp, &rules).is_none());
+    }
+}
