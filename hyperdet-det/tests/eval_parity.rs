@@ -55,7 +55,59 @@ fn check(errors: &mut Vec<String>, what: &str, ours: f64, theirs: &Value) {
     }
 }
 
+/// Keys of our summary JSON that the devkit's file lacks by design: the score under a
+/// devkit-independent name beside its name (the devkit's key, `nd_score`, is there too) and
+/// the timing (`eval_devkit_fixtures.py` drops the devkit's `eval_time`).
+const OURS_ONLY: [&str; 3] = ["score", "score_name", "eval_time"];
+
+/// The two JSON trees have the same shape: at every level the same object keys (both ways)
+/// and the same array lengths, so a metric missing on either side fails (indexing a missing
+/// key gives null, which would otherwise pass for NaN).
+fn same_keys(path: &str, ours: &Value, theirs: &Value, errors: &mut Vec<String>) {
+    match (ours, theirs) {
+        (Value::Object(a), Value::Object(b)) => {
+            for k in a.keys().filter(|k| !b.contains_key(*k)) {
+                errors.push(format!("{path}/{k}: ours only"));
+            }
+            for k in b.keys().filter(|k| !a.contains_key(*k)) {
+                errors.push(format!("{path}/{k}: devkit only"));
+            }
+            for (k, v) in a {
+                if let Some(w) = b.get(k) {
+                    same_keys(&format!("{path}/{k}"), v, w, errors);
+                }
+            }
+        }
+        (Value::Array(a), Value::Array(b)) => {
+            if a.len() != b.len() {
+                errors.push(format!("{path}: {} items, devkit {}", a.len(), b.len()));
+            }
+            for (i, (v, w)) in a.iter().zip(b).enumerate() {
+                same_keys(&format!("{path}/{i}"), v, w, errors);
+            }
+        }
+        (Value::Object(_) | Value::Array(_), _) | (_, Value::Object(_) | Value::Array(_)) => {
+            errors.push(format!("{path}: ours {ours}, devkit {theirs}"));
+        }
+        _ => {}
+    }
+}
+
 fn compare(s: &Summary, m: &Value, errors: &mut Vec<String>) {
+    let mut ours: Value = serde_json::from_str(&s.to_json_pretty()).unwrap();
+    for k in OURS_ONLY {
+        assert!(
+            ours.as_object_mut().unwrap().remove(k).is_some(),
+            "summary key {k}"
+        );
+    }
+    // `cfg` is the configuration, not a metric: ours is the project's (more general) config
+    // type, compared value by value in `fixture_configs_are_our_presets`.
+    let mut theirs = m.clone();
+    for v in [&mut ours, &mut theirs] {
+        assert!(v.as_object_mut().unwrap().remove("cfg").is_some(), "cfg");
+    }
+    same_keys("metrics", &ours, &theirs, errors);
     check(errors, "mean_ap", s.mean_ap, &m["mean_ap"]);
     check(errors, "nd_score", s.score, &m["nd_score"]);
     let label_aps = m["label_aps"].as_object().expect("label_aps");
