@@ -1,4 +1,10 @@
 //! The `hyperdet` command-line interface.
+//!
+//! Exit codes: 0 on success; 2 when the command cannot do its work: a bad argument (clap's
+//! own code), a missing or corrupt file, an unknown or impossible config key, a dataset that
+//! fails its checks. The reason is one line on stderr, `error: ` then the error chain joined
+//! by `: ` (TOML's source snippets dropped), naming the file, key or token. A panic (exit
+//! code 101) is a bug.
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -55,7 +61,42 @@ enum BenchCommand {
     Det(hyperdet_train::det::BenchDetArgs),
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", one_line(&e));
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
+/// An error chain on one line: the causes joined by `: `, and of multi-line messages (TOML's
+/// errors quote the offending line between `|` gutters) only the text lines.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for cause in e.chain() {
+        let msg: String = cause
+            .to_string()
+            .lines()
+            .map(str::trim)
+            .filter(|l| {
+                let gutter = l
+                    .trim_start_matches(|c: char| c.is_ascii_digit())
+                    .trim_start();
+                !l.is_empty() && !gutter.starts_with('|')
+            })
+            .collect::<Vec<_>>()
+            .join(" ");
+        // anyhow's context often repeats its source's text; keep each piece once.
+        if !parts.last().is_some_and(|p| p.ends_with(&msg)) {
+            parts.push(msg);
+        }
+    }
+    parts.join(": ")
+}
+
+fn run() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)

@@ -1,6 +1,6 @@
 //! Detector training end to end: both detectors overfit a few frames to mAP >= 0.9 (targets,
-//! losses and decoding agree), an interrupted run resumes to the same weights, corrupt
-//! checkpoints are errors, and the CPU smoke configs train on the synthetic `smoke` world.
+//! losses and decoding agree), two runs of one config (augmentation on) are bit-identical, an
+//! interrupted run resumes to bit-identical weights, corrupt checkpoints are errors, and the CPU smoke configs train on the synthetic `smoke` world.
 
 use burn::module::Module;
 use burn::tensor::Device;
@@ -233,6 +233,76 @@ fn smoke_world() -> (tempfile::TempDir, PathBuf) {
     (dir, root)
 }
 
+/// Every augmentation on (copy-paste, flip, rotation, scaling): the determinism and resume
+/// tests must cover the random draws, not only the model.
+fn augmented(mut cfg: ExperimentConfig) -> ExperimentConfig {
+    cfg.augment.flip = true;
+    cfg.augment.rotate_deg = 22.5;
+    cfg.augment.scale = Some([0.95, 1.05]);
+    cfg.augment.copy_paste = Some(hyperdet_det::augment::copy_paste::CopyPasteConfig {
+        per_class: vec![2, 2, 1],
+        ..Default::default()
+    });
+    cfg.check().unwrap();
+    cfg
+}
+
+/// Bit patterns, so that equality is exact (and NaN equals itself).
+fn bits(t: &[Vec<f32>]) -> Vec<Vec<u32>> {
+    t.iter()
+        .map(|v| v.iter().map(|x| x.to_bits()).collect())
+        .collect()
+}
+
+fn loss_bits(l: &[(usize, f64, f64, f64)]) -> Vec<(usize, u64, u64, u64)> {
+    l.iter()
+        .map(|&(s, a, b, c)| (s, a.to_bits(), b.to_bits(), c.to_bits()))
+        .collect()
+}
+
+#[test]
+fn two_runs_with_augmentation_are_bit_identical() {
+    let (dir, root) = smoke_world();
+    let cfg = augmented(experiment(
+        small_model(Arch::VoxelNeXt),
+        &root,
+        &dir.path().join("a"),
+        2,
+    ));
+    let opts = TrainOptions {
+        quiet: true,
+        ..Default::default()
+    };
+    let first = train(&cfg, &opts).unwrap();
+    let second = train(
+        &cfg,
+        &TrainOptions {
+            resume: false,
+            ..opts
+        },
+    )
+    .unwrap();
+    assert_eq!(first.steps, 6);
+    assert_eq!(second.steps, 6);
+    assert!(first.final_tensors.iter().map(Vec::len).sum::<usize>() > 10_000);
+    assert_eq!(
+        loss_bits(&first.losses),
+        loss_bits(&second.losses),
+        "losses"
+    );
+    assert!(
+        bits(&first.final_tensors) == bits(&second.final_tensors),
+        "two runs of the same config end with different weights"
+    );
+    // The metrics: everything but the wall-clock time.
+    let metrics = |o: &hyperdet_train::det::TrainOutcome| {
+        let mut s = o.summary.clone().unwrap();
+        s.eval_time_s = 0.0;
+        s.to_json_pretty()
+    };
+    assert_eq!(metrics(&first), metrics(&second));
+}
+
 #[test]
 fn interrupted_run_resumes_to_the_same_weights_and_bad_checkpoints_are_errors() {
     let (dir, root) = smoke_world();
@@ -242,46 +312,32 @@ fn interrupted_run_resumes_to_the_same_weights_and_bad_checkpoints_are_errors() 
         no_eval: true,
         quiet: true,
     };
-    let mut a = experiment(
+    let mut a = augmented(experiment(
         small_model(Arch::VoxelNeXt),
         &root,
         &dir.path().join("a"),
         2,
-    );
+    ));
     a.train.checkpoint_every = 1;
     let straight = train(&a, &quiet(false, None)).unwrap();
     assert_eq!(straight.steps, 6);
-    let again = train(&a, &quiet(false, None)).unwrap();
-    let mut d0 = 0f32;
-    for (x, y) in straight.final_tensors.iter().zip(&again.final_tensors) {
-        for (p, q) in x.iter().zip(y) {
-            d0 = d0.max((p - q).abs());
-        }
-    }
-    eprintln!(
-        "two straight runs differ by {d0}; losses {:?} vs {:?}",
-        straight.losses.iter().map(|l| l.1).collect::<Vec<_>>(),
-        again.losses.iter().map(|l| l.1).collect::<Vec<_>>()
-    );
     let mut b = a.clone();
     b.out_dir = dir.path().join("b");
     let part = train(&b, &quiet(true, Some(4))).unwrap();
     assert_eq!(part.steps, 4);
+    assert_eq!(loss_bits(&part.losses), loss_bits(&straight.losses[..4]));
     let resumed = train(&b, &quiet(true, None)).unwrap();
-    eprintln!(
-        "part {:?} resumed {:?}",
-        part.losses.iter().map(|l| l.1).collect::<Vec<_>>(),
-        resumed.losses.iter().map(|l| l.1).collect::<Vec<_>>()
-    );
     assert_eq!(resumed.steps, 6);
     assert_eq!(resumed.step_ms.len(), 2, "only the remaining steps run");
-    let mut max_diff = 0f32;
-    for (x, y) in straight.final_tensors.iter().zip(&resumed.final_tensors) {
-        for (p, q) in x.iter().zip(y) {
-            max_diff = max_diff.max((p - q).abs());
-        }
-    }
-    assert!(max_diff < 1e-5, "resumed weights differ by {max_diff}");
+    // The resumed steps are the straight run's last two, bit for bit, and so are the weights.
+    assert_eq!(
+        loss_bits(&resumed.losses),
+        loss_bits(&straight.losses[straight.losses.len() - resumed.losses.len()..])
+    );
+    assert!(
+        bits(&straight.final_tensors) == bits(&resumed.final_tensors),
+        "resumed weights differ from the straight run's"
+    );
 
     // corrupt and truncated checkpoints, and another config, are errors
     let ck = hyperdet_train::det::train::checkpoint_path(&b.run_dir());

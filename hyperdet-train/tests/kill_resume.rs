@@ -1,0 +1,124 @@
+//! A real interruption: `hyperdet train-det` is killed with SIGKILL between checkpoints (or
+//! while writing one), the same command is run again, and the run it finishes must end with
+//! the same checkpoint, byte for byte (weights, optimiser state, position, config), as an
+//! uninterrupted run of that command. Augmentation is on, so the random draws are covered.
+
+use std::os::unix::fs::MetadataExt;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A small VoxelNeXt on the `smoke` world: 3 epochs of 3 batches, a checkpoint every step.
+fn config(root: &Path, out: &Path) -> String {
+    format!(
+        r#"
+name = "kill"
+out_dir = {out:?}
+[data]
+root = {root:?}
+train_split = "mini_train"
+val_split = "mini_val"
+input = "refined"
+[model]
+arch = "voxelnext"
+backbone_channels = [16, 16, 32, 32, 32, 32]
+blocks_per_stage = 1
+head_channels = 32
+bn_momentum = 0.1
+class_groups = [["car"], ["truck"], ["pedestrian"]]
+[model.grid]
+voxel_size = [0.4, 0.4, 0.25]
+[train]
+epochs = 3
+batch_size = 2
+lr = 3e-3
+seed = 7
+checkpoint_every = 1
+[augment]
+flip = true
+rotate_deg = 22.5
+scale = [0.95, 1.05]
+copy_paste = {{ per_class = [2, 2, 1] }}
+"#
+    )
+}
+
+fn train_det(cfg: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hyperdet"));
+    c.arg("train-det").arg(cfg).arg("--no-eval");
+    c
+}
+
+fn run_to_end(cfg: &Path) -> String {
+    let out = train_det(cfg).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "train-det failed: {err}");
+    err
+}
+
+#[test]
+fn sigkill_between_checkpoints_then_rerun_gives_identical_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("smoke");
+    let preset = hyperdet_data::synth::Preset::builtin("smoke").unwrap();
+    hyperdet_data::synth::generate(
+        &root,
+        &preset,
+        hyperdet_data::synth::OutputPolicy::default(),
+        &|_| {},
+    )
+    .unwrap();
+    // One out_dir for both runs, one after the other: the config (which the checkpoint
+    // holds) is then the same file.
+    let out = dir.path().join("runs");
+    let cfg = dir.path().join("kill.toml");
+    std::fs::write(&cfg, config(&root, &out)).unwrap();
+    let ck = out.join("kill/checkpoint.hdck");
+
+    let t = Instant::now();
+    run_to_end(&cfg);
+    let straight = std::fs::read(&ck).unwrap();
+    let straight_s = t.elapsed().as_secs_f64();
+    std::fs::remove_dir_all(&out).unwrap();
+
+    // Kill once two checkpoints have been written (each save renames a new file into place,
+    // so a new inode is a new checkpoint).
+    let mut child = train_det(&cfg)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut inodes: Vec<u64> = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while inodes.len() < 2 {
+        assert!(Instant::now() < deadline, "no second checkpoint in 120 s");
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("train-det ended ({status}) before it could be killed");
+        }
+        if let Ok(m) = std::fs::metadata(&ck)
+            && inodes.last() != Some(&m.ino())
+        {
+            inodes.push(m.ino());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    let status = child.wait().unwrap();
+    assert!(!status.success(), "killed, not finished: {status}");
+    let at_kill = std::fs::read(&ck).unwrap();
+    assert_ne!(at_kill, straight, "the run was killed before its end");
+
+    let err = run_to_end(&cfg);
+    assert!(err.contains("resuming at epoch"), "{err}");
+    let resumed = std::fs::read(&ck).unwrap();
+    assert_eq!(resumed.len(), straight.len());
+    assert!(
+        resumed == straight,
+        "the resumed run's checkpoint differs from the uninterrupted run's"
+    );
+    eprintln!(
+        "uninterrupted run {straight_s:.1} s; killed after {} checkpoints; {} bytes identical",
+        inodes.len(),
+        straight.len()
+    );
+}
