@@ -109,9 +109,8 @@ fn dataset_commands() {
         &["quality"],
         &["bench", "refine"],
     ] {
-        let with = |root: &str| [cmd, &[root]].concat();
-        fails(&with(&w.missing), &[&w.missing]);
-        fails(&with(&w.corrupt), &[&corrupt_json, "line 1"]);
+        fails(&join(cmd, &[&w.missing]), &[&w.missing]);
+        fails(&join(cmd, &[&w.corrupt]), &[&corrupt_json, "line 1"]);
     }
     let out = w.dir.join("cache");
     let out = out.to_str().unwrap();
@@ -131,11 +130,13 @@ fn refine_configs() {
         &["quality", &w.good],
         &["bench", "refine", &w.good],
     ] {
-        let with = |cfg: &str| [cmd, &["--config", cfg]].concat();
-        fails(&with(&w.missing), &[&w.missing]);
-        fails(&with(&unknown), &[&unknown, "bogus_knob"]);
-        fails(&with(&broken), &[&broken]);
-        fails(&with(&w.garbage), &[&w.garbage]);
+        fails(&join(cmd, &["--config", &w.missing]), &[&w.missing]);
+        fails(
+            &join(cmd, &["--config", &unknown]),
+            &[&unknown, "bogus_knob"],
+        );
+        fails(&join(cmd, &["--config", &broken]), &[&broken]);
+        fails(&join(cmd, &["--config", &w.garbage]), &[&w.garbage]);
     }
 }
 
@@ -190,12 +191,11 @@ fn detector_commands() {
             "--config",
         ],
     ] {
-        let with = |cfg: &str| [cmd, &[cfg]].concat();
-        fails(&with(&w.missing), &[&w.missing]);
-        fails(&with(&unknown), &[&unknown, "bogus_knob"]);
-        fails(&with(&broken), &[&broken]);
-        fails(&with(&w.garbage), &[&w.garbage]);
-        fails(&with(&no_data), &[&w.missing]);
+        fails(&join(cmd, &[&w.missing]), &[&w.missing]);
+        fails(&join(cmd, &[&unknown]), &[&unknown, "bogus_knob"]);
+        fails(&join(cmd, &[&broken]), &[&broken]);
+        fails(&join(cmd, &[&w.garbage]), &[&w.garbage]);
+        fails(&join(cmd, &[&no_data]), &[&w.missing]);
     }
     // A corrupt or missing checkpoint.
     for ck in [&w.garbage, &w.missing] {
@@ -248,4 +248,9 @@ fn eval_inputs() {
     let ok = write(&w, "empty.json", "{\"meta\": {}, \"results\": {}}");
     run(args(&w.missing, &ok), &[&w.missing]);
     run(args(&w.corrupt, &ok), &["sample.json"]);
+}
+
+/// `cmd` followed by `tail`.
+fn join<'a>(cmd: &[&'a str], tail: &[&'a str]) -> Vec<&'a str> {
+    [cmd, tail].concat()
 }
