@@ -7,3 +7,10 @@
 //! Status: the crate is a placeholder until the generative-model issue lands; today it carries
 //! the cross-check of burn's dense kernels against candle-core (`tests/burn_vs_candle.rs`) that
 //! every model here will rely on.
+
+pub mod consistency;
+pub mod edm;
+pub mod flops;
+pub mod flow;
+pub mod noise;
+pub mod unet;
