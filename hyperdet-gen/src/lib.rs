@@ -4,10 +4,27 @@
 //! conditional UNet, EDM diffusion, flow matching, consistency distillation and point recovery,
 //! written once against burn's backend-agnostic API.
 //!
-//! Status: the crate is a placeholder until the generative-model issue lands; today it carries
-//! the cross-check of burn's dense kernels against candle-core (`tests/burn_vs_candle.rs`) that
-//! every model here will rely on.
+//!
+//! Modules, in the order data flows:
+//! - [`views`]: a cloud -> three binary occupancy views (BEV x-y, front y-z, side x-z), batches;
+//! - [`unet`]: the conditional ADM-style UNet `F(x, noise label; condition, view)`;
+//! - [`noise`]: seeded Gaussian draws from a caller-owned RNG;
+//! - [`edm`]: EDM preconditioning, loss weighting, Karras schedule, Heun sampler (Karras et al. 2022);
+//! - [`flow`]: flow matching on the straight path, Euler sampler (Lipman et al. 2023);
+//! - [`consistency`]: consistency distillation to a one-step student (Song et al. 2023);
+//! - [`flops`]: analytic FLOP count of a UNet evaluation;
+//! - [`recovery`]: thresholded views -> voxels -> generated points with inherited attributes;
+//! - [`quality`]: generated foreground vs pseudo-radar target foreground (Table 3 metrics).
+//!
+//! No command trains these yet (`hyperdet train-gen` is not written). `tests/burn_vs_candle.rs`
+//! holds burn's dense kernels against candle-core.
 
+pub mod consistency;
+pub mod edm;
+pub mod flops;
+pub mod flow;
+pub mod noise;
 pub mod quality;
 pub mod recovery;
+pub mod unet;
 pub mod views;
