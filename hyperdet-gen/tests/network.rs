@@ -68,8 +68,9 @@ fn bad_inputs_and_configs_are_errors() {
         Err(NetError::Shape(_))
     ));
     assert_eq!(
-        net.forward_net(x.clone(), c.clone(), n.clone(), &[0, 3]),
-        Err(NetError::View(3))
+        net.forward_net(x.clone(), c.clone(), n.clone(), &[0, 3])
+            .err(),
+        Some(NetError::View(3))
     );
     assert!(
         net.forward_net(x.clone(), c.clone(), n.clone(), &[0])
