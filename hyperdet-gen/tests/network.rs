@@ -5,7 +5,7 @@
 //! paper-scale net at 512 px (run by hand: `cargo test --release -p hyperdet-gen --test network
 //! -- --ignored paper_scale`).
 
-use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use hyperdet_gen::edm::EdmConfig;
@@ -41,6 +41,18 @@ fn randomise_output(mut net: UNet, d: &Device) -> UNet {
     net.out_conv.weight =
         Param::from_tensor(Tensor::random(shape, Distribution::Normal(0.0, 0.5), d));
     net
+}
+
+/// Every float parameter drawn afresh from N(0, 0.3^2): the zero-initialised convs of the
+/// ResBlocks would otherwise hide the embedding's scale-shift from the output.
+struct RandomiseAll<'a>(&'a Device);
+
+impl ModuleMapper for RandomiseAll<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, t, mapper) = param.consume();
+        let r = Tensor::random(t.dims(), Distribution::Normal(0.0, 0.3), self.0);
+        Param::from_mapped_value(id, r, mapper)
+    }
 }
 
 #[test]
@@ -121,7 +133,7 @@ fn sinusoidal_embedding_closed_form() {
 fn views_condition_the_output() {
     let d = Device::flex();
     // Shared net: the view embedding changes the output of a non-zero net.
-    let net = randomise_output(tiny().init(&d).unwrap(), &d);
+    let net = tiny().init(&d).unwrap().map(&mut RandomiseAll(&d));
     let (x, c, n) = inputs(1, 16, 3, &d);
     let a = vec4(
         net.forward_net(x.clone(), c.clone(), n.clone(), &[0])
@@ -286,7 +298,8 @@ fn flops_of_a_tiny_net_by_hand() {
     // The walk's parameter count is the built module's.
     let d = Device::flex();
     assert_eq!(c.params as usize, cfg.init(&d).unwrap().num_params());
-    assert!(unet_cost(&cfg, 6, false).is_err());
+    // Two levels: the resolution must be even.
+    assert!(unet_cost(&cfg, 7, false).is_err());
 }
 
 #[test]

@@ -27,6 +27,7 @@ head_channels = 32
 bn_momentum = 0.1
 class_groups = [["car"], ["truck"], ["pedestrian"]]
 [model.grid]
+range = [-51.2, -51.2, -3.0, 51.2, 51.2, 5.0]
 voxel_size = [0.4, 0.4, 0.25]
 [train]
 epochs = 3
