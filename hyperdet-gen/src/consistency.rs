@@ -73,7 +73,7 @@ impl ConsistencyConfig {
     ) -> Result<Tensor<4>, NetError> {
         if sigma
             .iter()
-            .any(|&s| !(s >= self.sigma_min) || !s.is_finite())
+            .any(|&s| !s.is_finite() || s < self.sigma_min)
         {
             return Err(NetError::Argument(format!(
                 "consistency sigmas must be >= sigma_min = {}: {sigma:?}",

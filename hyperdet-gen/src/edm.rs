@@ -160,7 +160,7 @@ impl EdmConfig {
         cond: Tensor<4>,
         views: &[usize],
     ) -> Result<Tensor<4>, NetError> {
-        if sigma.iter().any(|&s| !(s > 0.0) || !s.is_finite()) {
+        if sigma.iter().any(|&s| !s.is_finite() || s <= 0.0) {
             return Err(NetError::Argument(format!(
                 "EDM sigmas must be positive: {sigma:?}"
             )));

@@ -95,7 +95,7 @@ pub fn unet_cost(
 ) -> Result<NetCost, NetError> {
     cfg.validate()?;
     let m = cfg.resolution_multiple();
-    if resolution == 0 || resolution % m != 0 {
+    if resolution == 0 || !resolution.is_multiple_of(m) {
         return Err(NetError::Shape(format!(
             "resolution {resolution} is not a positive multiple of {m}"
         )));

@@ -123,7 +123,7 @@ impl UNetConfig {
     /// Checks the config; every error names the field.
     pub fn validate(&self) -> Result<(), NetError> {
         let bad = |m: String| Err(NetError::Config(m));
-        if self.base_channels == 0 || self.base_channels % 2 != 0 {
+        if self.base_channels == 0 || !self.base_channels.is_multiple_of(2) {
             return bad(format!(
                 "base_channels = {} must be even and positive (sinusoidal embedding halves)",
                 self.base_channels
@@ -146,13 +146,13 @@ impl UNetConfig {
         }
         for &m in &self.channel_mult {
             let c = m * self.base_channels;
-            if c % self.groups != 0 {
+            if !c.is_multiple_of(self.groups) {
                 return bad(format!(
                     "groups = {} does not divide {c} channels (base_channels x channel_mult)",
                     self.groups
                 ));
             }
-            if c % self.heads(c) != 0 {
+            if !c.is_multiple_of(self.heads(c)) {
                 return bad(format!(
                     "head_channels = {} does not split {c} channels into whole heads",
                     self.head_channels
