@@ -71,10 +71,7 @@ impl ConsistencyConfig {
         cond: Tensor<4>,
         views: &[usize],
     ) -> Result<Tensor<4>, NetError> {
-        if sigma
-            .iter()
-            .any(|&s| !s.is_finite() || s < self.sigma_min)
-        {
+        if sigma.iter().any(|&s| !s.is_finite() || s < self.sigma_min) {
             return Err(NetError::Argument(format!(
                 "consistency sigmas must be >= sigma_min = {}: {sigma:?}",
                 self.sigma_min
