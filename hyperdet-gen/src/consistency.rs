@@ -77,18 +77,9 @@ impl ConsistencyConfig {
                 self.sigma_min
             )));
         }
-        let d = x.device();
-        let col = |f: &dyn Fn(f64) -> f64| {
-            noise::per_sample(&sigma.iter().map(|&s| f(s)).collect::<Vec<_>>(), &d)
-        };
-        let (c_skip, c_out, c_in) = (
-            col(&|s| self.c_skip(s)),
-            col(&|s| self.c_out(s)),
-            col(&|s| self.c_in(s)),
-        );
-        let labels: Vec<f64> = sigma.iter().map(|&s| self.c_noise(s)).collect();
-        let f = net.forward_net(x.clone() * c_in, cond, noise::labels(&labels, &d), views)?;
-        Ok(x * c_skip + f * c_out)
+        crate::edm::preconditioned(net, x, sigma, cond, views, |s| {
+            [self.c_skip(s), self.c_out(s), self.c_in(s), self.c_noise(s)]
+        })
     }
 
     /// One-step generation `f(smax z, smax)` (NFE 1), clamped.

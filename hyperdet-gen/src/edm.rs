@@ -165,18 +165,9 @@ impl EdmConfig {
                 "EDM sigmas must be positive: {sigma:?}"
             )));
         }
-        let d = x.device();
-        let col = |f: &dyn Fn(f64) -> f64| {
-            noise::per_sample(&sigma.iter().map(|&s| f(s)).collect::<Vec<_>>(), &d)
-        };
-        let (c_skip, c_out, c_in) = (
-            col(&|s| self.c_skip(s)),
-            col(&|s| self.c_out(s)),
-            col(&|s| self.c_in(s)),
-        );
-        let labels: Vec<f64> = sigma.iter().map(|&s| self.c_noise(s)).collect();
-        let f = net.forward_net(x.clone() * c_in, cond, noise::labels(&labels, &d), views)?;
-        Ok(x * c_skip + f * c_out)
+        preconditioned(net, x, sigma, cond, views, |s| {
+            [self.c_skip(s), self.c_out(s), self.c_in(s), self.c_noise(s)]
+        })
     }
 
     /// Training sigmas: `ln s ~ N(P_mean, P_std^2)`.
@@ -253,4 +244,24 @@ impl EdmConfig {
         let den = |x: Tensor<4>, s: f64| self.denoise(net, x, &vec![s; b], cond.clone(), views);
         heun_sample(&den, z, &self.schedule())
     }
+}
+
+/// `c_skip(s) x + c_out(s) F(c_in(s) x, c_noise(s); c, view)`, one sigma per sample: the
+/// preconditioned wrapper of EDM (Karras et al. 2022, Table 1) that the consistency model
+/// shares with its own coefficients. `coeffs(s) = [c_skip, c_out, c_in, c_noise]`.
+pub fn preconditioned<N: ConditionalNet>(
+    net: &N,
+    x: Tensor<4>,
+    sigma: &[f64],
+    cond: Tensor<4>,
+    views: &[usize],
+    coeffs: impl Fn(f64) -> [f64; 4],
+) -> Result<Tensor<4>, NetError> {
+    let d = x.device();
+    let c: Vec<[f64; 4]> = sigma.iter().map(|&s| coeffs(s)).collect();
+    let col = |i: usize| noise::per_sample(&c.iter().map(|k| k[i]).collect::<Vec<_>>(), &d);
+    let (c_skip, c_out, c_in) = (col(0), col(1), col(2));
+    let labels: Vec<f64> = c.iter().map(|k| k[3]).collect();
+    let f = net.forward_net(x.clone() * c_in, cond, noise::labels(&labels, &d), views)?;
+    Ok(x * c_skip + f * c_out)
 }
