@@ -158,7 +158,7 @@ pub fn occupied(x: f32, threshold: f32) -> bool {
 }
 
 /// What recovery found in one keyframe.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct RecoveryStats {
     /// Occupied pixels of the thresholded BEV, front and side views.
     pub bev_occupied: usize,

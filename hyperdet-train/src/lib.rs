@@ -8,11 +8,13 @@
 //! - [`synth_cmd`]: `hyperdet synth`, the synthetic world;
 //! - [`info`], [`stats_cmd`]: `hyperdet info` and `hyperdet stats`, what a dataset holds;
 //! - [`refine_cmd`]: `hyperdet refine` / `quality` / `bench refine`, the refinement cache;
+//! - [`generator`]: `hyperdet train-gen` / `enhance`, the generative foreground enhancement;
 //! - [`det`]: `hyperdet train-det` / `detect` / `bench det`, detector training and inference;
 //! - [`eval_cmd`]: `hyperdet eval`, scoring a submission.
 
 pub mod det;
 pub mod eval_cmd;
+pub mod generator;
 pub mod info;
 pub mod refine_cmd;
 pub mod run;

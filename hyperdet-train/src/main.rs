@@ -44,6 +44,10 @@ enum Command {
     Quality(hyperdet_train::refine_cmd::QualityArgs),
     /// Score a detection submission: `--data ROOT --split S --results FILE --protocol truckscenes-50m|truckscenes|omnihd [--json] [--out FILE]`.
     Eval(hyperdet_train::eval_cmd::EvalArgs),
+    /// Train the generator (EDM diffusion or flow matching) from a config; resumes from the run's checkpoint.
+    TrainGen(hyperdet_train::generator::TrainGenArgs),
+    /// Write the hyper cloud of every keyframe of a split with a trained generator (and score it: --eval).
+    Enhance(hyperdet_train::generator::EnhanceArgs),
     /// Train a detector (VoxelNeXt or CenterPoint) from an experiment config; resumes from the run's checkpoint.
     TrainDet(hyperdet_train::det::TrainDetArgs),
     /// Run a trained detector over a split and write a submission JSON.
@@ -125,6 +129,8 @@ fn run() -> Result<()> {
         Command::Stats(a) => hyperdet_train::stats_cmd::main(&a)?,
         Command::Refine(a) => hyperdet_train::refine_cmd::refine_main(&a)?,
         Command::Quality(a) => hyperdet_train::refine_cmd::quality_main(&a)?,
+        Command::TrainGen(a) => hyperdet_train::generator::train_gen_main(&a)?,
+        Command::Enhance(a) => hyperdet_train::generator::enhance_main(&a)?,
         Command::TrainDet(a) => hyperdet_train::det::train_det_main(&a)?,
         Command::Detect(a) => hyperdet_train::det::detect_cmd(&a)?,
         Command::Bench(BenchCommand::Det(a)) => hyperdet_train::det::bench_det_main(&a)?,

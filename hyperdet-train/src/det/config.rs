@@ -18,6 +18,10 @@ pub enum InputKind {
     SingleSweep,
     /// Accumulated, cross-sensor validated, Doppler-compensated (Table 1 "refined").
     Refined,
+    /// The hyper cloud `P^ = P~ (+) F^`: refined returns plus generated foreground, read from
+    /// the enhanced-cloud cache `data.enhanced` (`hyperdet enhance`; Table 1 "+ diffusion",
+    /// "+ flow matching").
+    Hyper,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -35,7 +39,12 @@ pub struct DataConfig {
     /// list are refined on the fly; a corrupt listed entry is an error (docs/cache.md).
     #[serde(default)]
     pub cache: Option<PathBuf>,
-    /// Refinement parameters for the refined input (defaults: the paper's).
+    /// The enhanced-cloud cache of the hyper input (`hyperdet enhance --out DIR`, one per
+    /// split or one holding both): its source refinement must equal this dataset and
+    /// `refine`; a keyframe it does not list is an error naming the command that writes it.
+    #[serde(default)]
+    pub enhanced: Option<PathBuf>,
+    /// Refinement parameters for the refined and hyper inputs (defaults: the paper's).
     #[serde(default)]
     pub refine: RefineConfig,
     /// Use at most this many keyframes of the training split (the first ones).
@@ -208,6 +217,18 @@ fn default_out() -> PathBuf {
     "runs".into()
 }
 
+/// A run name: non-empty ASCII letters, digits, `-`, `_`, `.` (it names a directory).
+pub fn check_name(name: &str) -> Result<()> {
+    if name.is_empty()
+        || !name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+    {
+        bail!("name: {name:?} must be non-empty ASCII letters, digits, - _ .");
+    }
+    Ok(())
+}
+
 impl ExperimentConfig {
     pub fn from_toml(text: &str, source: &str) -> Result<Self> {
         let cfg: Self = toml::from_str(text).with_context(|| format!("config {source}"))?;
@@ -222,17 +243,7 @@ impl ExperimentConfig {
     }
 
     pub fn check(&self) -> Result<()> {
-        if self.name.is_empty()
-            || !self
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
-        {
-            bail!(
-                "name: {:?} must be non-empty ASCII letters, digits, - _ .",
-                self.name
-            );
-        }
+        check_name(&self.name)?;
         self.model.validate()?;
         self.data
             .refine
@@ -285,6 +296,16 @@ impl ExperimentConfig {
                 "eval.protocol: {:?} is not a protocol train-det evaluates with (known: truckscenes-50m, truckscenes)",
                 self.eval.protocol.name()
             );
+        }
+        match (self.data.input, &self.data.enhanced) {
+            (InputKind::Hyper, None) => bail!(
+                "data.enhanced: the hyper input needs the enhanced-cloud cache (hyperdet enhance <GEN_CONFIG> --split <S> --out <DIR>)"
+            ),
+            (InputKind::SingleSweep | InputKind::Refined, Some(_)) => bail!(
+                "data.enhanced is only read by data.input = \"hyper\" (this config's input is {:?})",
+                self.data.input
+            ),
+            _ => {}
         }
         if self.data.min_box_points < 0 {
             bail!("data.min_box_points must be >= 0");

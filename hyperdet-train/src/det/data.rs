@@ -1,5 +1,6 @@
 //! Training and inference samples: a keyframe's radar cloud (single sweep or refined, from the
-//! keyed refinement cache when `data.cache` is set and lists the keyframe) and its
+//! keyed refinement cache when `data.cache` is set and lists the keyframe; or the hyper cloud
+//! from the enhanced-cloud cache `data.enhanced`) and its
 //! ground-truth boxes in the keyframe ego frame.
 //!
 //! The cache is opened with the key this run needs (the dataset's identity and `data.refine`;
@@ -11,18 +12,28 @@ use anyhow::{Context, Result};
 use hyperdet_data::Dataset;
 use hyperdet_data::cloud::{HyperCloud, Origin};
 use hyperdet_data::geometry::Pose;
-use hyperdet_data::refine::cache::{DatasetId, MEASURED_FIELDS, RefineCache, RefineKey};
+use hyperdet_data::refine::cache::{CacheKey, DatasetId, MEASURED_FIELDS, RefineCache, RefineKey};
 use hyperdet_data::refine::{RefineConfig, refine};
 use hyperdet_det::sample::{DetSample, GtBox};
 use rayon::prelude::*;
 
 use super::config::{DataConfig, InputKind};
+use crate::generator::data::{EnhancedCache, open_enhanced_for};
 
 /// The refinement the input kind asks for.
 pub fn refine_config(data: &DataConfig) -> RefineConfig {
     match data.input {
         InputKind::SingleSweep => RefineConfig::single_sweep(),
-        InputKind::Refined => data.refine.clone(),
+        InputKind::Refined | InputKind::Hyper => data.refine.clone(),
+    }
+}
+
+/// The enhanced-cloud cache of a hyper-input config, checked against this dataset and
+/// `data.refine`.
+pub fn open_enhanced(ds: &Dataset, data: &DataConfig) -> Result<Option<EnhancedCache>> {
+    match (data.input, &data.enhanced) {
+        (InputKind::Hyper, Some(dir)) => Ok(Some(open_enhanced_for(ds, &data.refine, dir)?)),
+        _ => Ok(None),
     }
 }
 
@@ -67,14 +78,25 @@ pub fn load_samples(
     let rc = refine_config(data);
     let opts = rc.frame_options(false);
     let cache = open_cache(ds, data)?;
+    let enhanced = open_enhanced(ds, data)?;
     tokens
         .par_iter()
         .map(|tok| {
             let frame = ds
                 .frame(tok, &opts)
                 .with_context(|| format!("keyframe {tok}"))?;
-            let cloud = match &cache {
-                Some(c) if c.contains(tok) => from_cache(c, tok)?,
+            let cloud = match (&enhanced, &cache) {
+                (Some(e), _) => {
+                    if !e.contains(tok) {
+                        anyhow::bail!(
+                            "keyframe {tok} is not in the enhanced cache {} (write it: {})",
+                            e.dir().display(),
+                            e.manifest().key.rebuild_command(e.dir())
+                        );
+                    }
+                    e.read(tok)?.0
+                }
+                (None, Some(c)) if c.contains(tok) => from_cache(c, tok)?,
                 _ => refine(&frame, &rc).cloud,
             };
             let boxes = frame

@@ -1,0 +1,308 @@
+//! The generator training loop (`hyperdet train-gen`): EDM diffusion or flow matching over the
+//! conditional UNet on the three occupancy views of each keyframe (paper Sec. 3.4).
+//!
+//! Seeded end to end like the detector loop ([`crate::run::seed`]): the network init, the
+//! epoch's keyframe order (`ChaCha8(seed, epoch)`) and each batch's noise and sigmas / times
+//! (`ChaCha8(seed, epoch, batch)`). Checkpoints ([`crate::run::checkpoint`], groups `model`,
+//! `ema` and `optim`) are written atomically every `checkpoint_every` steps and at the end, so
+//! an interrupted run resumes where it stopped. Scalars (loss, lr, gradient norm, EMA decay)
+//! go to `<run>/tb` and `<run>/scalars.jsonl`.
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor, TensorData};
+use hyperdet_data::Dataset;
+use hyperdet_data::hash::Fnv1a;
+use hyperdet_gen::edm::{Sampled, heun_sample};
+use hyperdet_gen::flow::euler_sample;
+use hyperdet_gen::unet::{ConditionalNet, ViewNets};
+use hyperdet_gen::views::{ViewBatch, training_batch};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::config::{Formulation, GenConfig};
+use super::data::load_frames;
+use crate::run::checkpoint::{self, Checkpoint, Position};
+use crate::run::optim::{AdamState, step};
+use crate::run::progress::bar;
+use crate::run::scalars::Scalars;
+use crate::run::seed::{batch_rng, epoch_rng, seeded_init};
+
+/// The checkpoint group of the raw network.
+pub const MODEL_GROUP: &str = "model";
+/// The checkpoint group of the EMA weights (what samples).
+pub const EMA_GROUP: &str = "ema";
+/// The checkpoint group of the optimiser state.
+pub const OPTIM_GROUP: &str = "optim";
+
+/// The generator network initialised from `train.seed`.
+pub fn init_net(cfg: &GenConfig, device: &Device) -> Result<ViewNets> {
+    seeded_init(device, cfg.train.seed, || {
+        cfg.net
+            .unet()
+            .init_views(device)
+            .map_err(anyhow::Error::from)
+    })
+}
+
+pub fn checkpoint_path(run: &Path) -> PathBuf {
+    run.join("checkpoint.hdck")
+}
+
+/// Options of one [`train_gen`] call.
+#[derive(Debug, Clone, Default)]
+pub struct GenTrainOptions {
+    /// Continue from `<run>/checkpoint.hdck` when it exists.
+    pub resume: bool,
+    /// Stop (with a checkpoint) after this many steps in all: an interruption, for tests.
+    pub stop_after_steps: Option<usize>,
+    /// No progress bar or messages.
+    pub quiet: bool,
+}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct GenTrainOutcome {
+    pub run_dir: PathBuf,
+    pub checkpoint: PathBuf,
+    /// Steps done in all.
+    pub steps: usize,
+    pub train_frames: usize,
+    /// `(step, loss)` of every step run by this call.
+    pub losses: Vec<(usize, f64)>,
+    /// Milliseconds per step (this call).
+    pub step_ms: Vec<f64>,
+    /// The raw and EMA networks' float tensors at the end (for resume tests).
+    pub model_tensors: Vec<Vec<f32>>,
+    pub ema_tensors: Vec<Vec<f32>>,
+}
+
+/// Images `[k, 1, R, R]` of the keyframes `idx` of a view batch (three per keyframe).
+pub fn gather(batch: &ViewBatch, idx: &[usize], device: &Device) -> Tensor<4> {
+    let r = batch.shape[2];
+    let mut v = Vec::with_capacity(idx.len() * 3 * r * r);
+    for &i in idx {
+        v.extend_from_slice(batch.keyframe(i));
+    }
+    Tensor::from_data(TensorData::new(v, [idx.len() * 3, 1, r, r]), device)
+}
+
+/// The view index of each image of `k` keyframes: 0, 1, 2, 0, 1, 2, ...
+pub fn view_indices(k: usize) -> Vec<usize> {
+    (0..3 * k).map(|i| i % 3).collect()
+}
+
+/// One training loss of the config's formulation.
+pub fn loss(
+    cfg: &GenConfig,
+    net: &ViewNets,
+    x0: Tensor<4>,
+    cond: Tensor<4>,
+    views: &[usize],
+    rng: &mut ChaCha8Rng,
+) -> Result<Tensor<1>> {
+    Ok(match cfg.formulation {
+        Formulation::Edm => cfg.edm.edm().loss(net, x0, cond, views, rng)?,
+        Formulation::Flow => cfg.flow.flow().loss(net, x0, cond, views, rng)?,
+    })
+}
+
+/// The initial noise of one keyframe's three views: `ChaCha8(seed ^ FNV-1a(token))`, so a
+/// keyframe's sample does not depend on which others share its batch.
+pub fn keyframe_noise(token: &str, seed: u64, pixels: usize) -> Vec<f32> {
+    let mut h = Fnv1a::new();
+    h.write(token.as_bytes());
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ h.finish());
+    (0..3 * pixels)
+        .map(|_| hyperdet_gen::noise::standard_normal(&mut rng) as f32)
+        .collect()
+}
+
+/// Samples the target views of keyframes from their condition images `cond` (`[3k, 1, R,
+/// R]`) with the formulation's sampler, starting from `noise` (`3k R R` unit Gaussian values).
+pub fn sample_with<N: ConditionalNet>(
+    cfg: &GenConfig,
+    net: &N,
+    cond: Tensor<4>,
+    noise: Vec<f32>,
+) -> Result<Sampled> {
+    let dims = cond.dims();
+    let device = cond.device();
+    let z = Tensor::<4>::from_data(TensorData::new(noise, dims), &device);
+    let views = view_indices(dims[0] / 3);
+    let b = views.len();
+    Ok(match cfg.formulation {
+        Formulation::Edm => {
+            let e = cfg.edm.edm();
+            let den = |x: Tensor<4>, s: f64| e.denoise(net, x, &vec![s; b], cond.clone(), &views);
+            heun_sample(&den, z, &e.schedule())?
+        }
+        Formulation::Flow => {
+            let f = cfg.flow.flow();
+            let field =
+                |x: Tensor<4>, t: f64| f.velocity(net, x, &vec![t; b], cond.clone(), &views);
+            euler_sample(&field, z, f.steps)?
+        }
+    })
+}
+
+/// Trains (or resumes) the generator of `cfg`.
+pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutcome> {
+    let ds = Dataset::open(&cfg.data.root)
+        .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
+    let run = cfg.run_dir();
+    std::fs::create_dir_all(&run).with_context(|| format!("creating {}", run.display()))?;
+    hyperdet_data::atomic::write_atomic(
+        &run.join("config.json"),
+        serde_json::to_string_pretty(&serde_json::to_value(cfg)?)?.as_bytes(),
+    )?;
+    let config_json = cfg.training_identity()?;
+    let device = Device::flex().autodiff();
+    let mut model = init_net(cfg, &device)?;
+    let mut ema = model.valid();
+    let mut tokens = ds.split_keyframes(&cfg.data.train_split)?;
+    if let Some(n) = cfg.data.max_train_frames {
+        tokens.truncate(n);
+    }
+    if tokens.is_empty() {
+        bail!(
+            "split {:?} of {} has no keyframes (data.train_split)",
+            cfg.data.train_split,
+            cfg.data.root.display()
+        );
+    }
+    let t0 = Instant::now();
+    let frames = load_frames(&ds, &tokens, &cfg.data, true)?;
+    let clouds: Vec<_> = frames.iter().map(|f| &f.cloud).collect();
+    let views = training_batch(&clouds, cfg.target, &cfg.views)?;
+    drop(frames);
+    if !opts.quiet {
+        eprintln!(
+            "{} training keyframes loaded and projected at {} px in {:.1} s",
+            tokens.len(),
+            cfg.views.resolution,
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    let n = tokens.len();
+    let bs = cfg.train.batch_size.min(n);
+    let per_epoch = n.div_ceil(bs);
+    let total = cfg.train.steps;
+    let ck_path = checkpoint_path(&run);
+    let mut state = AdamState::default();
+    let mut pos = Position::default();
+    if let Some(ck) = checkpoint::resume(&ck_path, &config_json, opts.resume)? {
+        model = ck.load_module(MODEL_GROUP, model)?;
+        ema = ck.load_module(EMA_GROUP, ema)?;
+        state = ck.adam(OPTIM_GROUP)?;
+        pos = ck.position;
+        if !opts.quiet {
+            eprintln!("resuming at step {}", pos.step);
+        }
+    }
+    let save = |model: &ViewNets, ema: &ViewNets, state: &AdamState, pos: Position| {
+        Checkpoint::new(&config_json, pos)
+            .with_module(MODEL_GROUP, model)
+            .with_module(EMA_GROUP, ema)
+            .with_adam(OPTIM_GROUP, state)
+            .save(&ck_path)
+    };
+    let mut scalars = Scalars::open(&run, pos.step)?;
+    let pb = bar(total as u64, opts.quiet, &cfg.name);
+    pb.set_position(pos.step as u64);
+    let optim = cfg.train.optimizer();
+    let mut losses = Vec::new();
+    let mut step_ms = Vec::new();
+    let mut order: Vec<usize> = Vec::new();
+    let mut order_epoch = usize::MAX;
+    while pos.step < total {
+        if opts.stop_after_steps.is_some_and(|s| pos.step >= s) {
+            break;
+        }
+        if pos.batch >= per_epoch {
+            pos.epoch += 1;
+            pos.batch = 0;
+        }
+        if order_epoch != pos.epoch {
+            order = (0..n).collect();
+            order.shuffle(&mut epoch_rng(cfg.train.seed, pos.epoch));
+            order_epoch = pos.epoch;
+        }
+        let ts = Instant::now();
+        let idx = &order[pos.batch * bs..((pos.batch + 1) * bs).min(n)];
+        let mut rng = batch_rng(cfg.train.seed, pos.epoch, pos.batch);
+        let x0 = gather(&views.target, idx, &device);
+        let cond = gather(&views.condition, idx, &device);
+        let l = loss(cfg, &model, x0, cond, &view_indices(idx.len()), &mut rng)
+            .with_context(|| format!("step {}", pos.step))?;
+        let value = f64::from(l.clone().into_scalar::<f32>());
+        if !value.is_finite() {
+            bail!(
+                "step {}: loss is {value}; last checkpoint: {}",
+                pos.step,
+                ck_path.display()
+            );
+        }
+        let grads = GradientsParams::from_grads(l.backward(), &model);
+        let (m, lr, _, grad_norm) = step(model, grads, &mut state, &optim, total);
+        model = m;
+        let mu = cfg.train.ema_at(pos.step);
+        ema = crate::run::ema::update(ema, &model, mu)?;
+        for (tag, v) in [
+            ("loss/total", value),
+            ("train/lr", lr),
+            ("train/grad_norm", grad_norm),
+            ("train/ema", mu),
+        ] {
+            scalars.add(tag, v, pos.step)?;
+        }
+        losses.push((pos.step, value));
+        pos.batch += 1;
+        pos.step += 1;
+        step_ms.push(ts.elapsed().as_secs_f64() * 1e3);
+        pb.set_message(format!("{} loss {value:.4}", cfg.name));
+        pb.inc(1);
+        if pos.step.is_multiple_of(cfg.train.checkpoint_every) || pos.step == total {
+            save(&model, &ema, &state, pos)?;
+            scalars.flush()?;
+        }
+    }
+    save(&model, &ema, &state, pos)?;
+    scalars.flush()?;
+    pb.finish_and_clear();
+    let flat = |m: &ViewNets| {
+        checkpoint::module_tensors(m)
+            .into_iter()
+            .map(|f| f.data)
+            .collect()
+    };
+    Ok(GenTrainOutcome {
+        run_dir: run,
+        checkpoint: ck_path,
+        steps: pos.step,
+        train_frames: n,
+        losses,
+        step_ms,
+        model_tensors: flat(&model),
+        ema_tensors: flat(&ema),
+    })
+}
+
+/// The sampling network of a finished (or interrupted) run: the EMA weights unless
+/// `sample.use_ema = false`, on `device` (no autodiff). The checkpoint must have been trained
+/// under `cfg`'s [`GenConfig::training_identity`] (an error naming the file otherwise).
+pub fn load_sampler(cfg: &GenConfig, checkpoint: &Path, device: &Device) -> Result<ViewNets> {
+    let ck = Checkpoint::read(checkpoint)?;
+    ck.check_config(&cfg.training_identity()?, checkpoint)?;
+    let net = init_net(cfg, device)?;
+    let group = if cfg.sample.use_ema {
+        EMA_GROUP
+    } else {
+        MODEL_GROUP
+    };
+    Ok(ck.load_module(group, net)?.valid())
+}

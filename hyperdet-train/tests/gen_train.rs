@@ -1,0 +1,388 @@
+//! The generator end to end on the synthetic `smoke` world: `train-gen` (EDM and flow matching)
+//! learns (the loss falls), two runs are bit-identical, an interrupted run resumes to
+//! bit-identical weights (raw and EMA), `enhance` writes a keyed cache of hyper clouds whose
+//! measured part is exactly the refined cloud, the Table 3 metrics come out finite, the
+//! detector trains on `data.input = "hyper"`, and bad configs, checkpoints and caches are
+//! errors naming the key or file.
+
+use hyperdet_data::cloud::Origin;
+use hyperdet_train::generator::config::{Formulation, GenConfig};
+use hyperdet_train::generator::{GenTrainOptions, train_gen};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn smoke_world() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("smoke");
+    let preset = hyperdet_data::synth::Preset::builtin("smoke").unwrap();
+    hyperdet_data::synth::generate(
+        &root,
+        &preset,
+        hyperdet_data::synth::OutputPolicy::default(),
+        &|_| {},
+    )
+    .unwrap();
+    (dir, root)
+}
+
+/// A 16 px generator: base 16, two levels, one block, `steps` steps.
+fn config_text(root: &Path, out: &Path, name: &str, formulation: &str, steps: usize) -> String {
+    format!(
+        r#"
+name = "{name}"
+out_dir = {out:?}
+formulation = "{formulation}"
+[data]
+root = {root:?}
+train_split = "mini_train"
+val_split = "mini_val"
+[views]
+resolution = 16
+[net]
+base_channels = 16
+channel_mult = [1, 2]
+res_blocks = 1
+attention_levels = []
+mid_attention = false
+groups = 8
+[edm]
+steps = 4
+[flow]
+steps = 4
+[train]
+steps = {steps}
+batch_size = 2
+lr = 2e-3
+ema = 0.9
+seed = 3
+checkpoint_every = 5
+"#
+    )
+}
+
+fn config(root: &Path, out: &Path, name: &str, f: &str, steps: usize) -> GenConfig {
+    GenConfig::from_toml(&config_text(root, out, name, f, steps), name).unwrap()
+}
+
+fn quiet() -> GenTrainOptions {
+    GenTrainOptions {
+        resume: true,
+        stop_after_steps: None,
+        quiet: true,
+    }
+}
+
+fn hyperdet(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hyperdet"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn ok(out: &std::process::Output) -> String {
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "hyperdet failed: {err}");
+    String::from_utf8_lossy(&out.stdout).into_owned() + &err
+}
+
+fn fails(out: &std::process::Output) -> String {
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+#[test]
+fn both_formulations_learn_and_runs_are_bit_identical() {
+    let (dir, root) = smoke_world();
+    for f in ["edm", "flow"] {
+        let out = dir.path().join(format!("runs_{f}"));
+        let a = train_gen(&config(&root, &out, "a", f, 60), &quiet()).unwrap();
+        let b = train_gen(&config(&root, &out, "b", f, 60), &quiet()).unwrap();
+        assert_eq!(a.steps, 60);
+        assert!(
+            a.model_tensors == b.model_tensors && a.ema_tensors == b.ema_tensors,
+            "{f}: two runs of one config differ"
+        );
+        assert_eq!(a.losses, b.losses, "{f}: losses differ between runs");
+        // The loss falls: mean of the last 15 steps well below the first 15 (the sigmas and
+        // times are random per step, so single losses are noisy).
+        let mean = |s: &[(usize, f64)]| s.iter().map(|x| x.1).sum::<f64>() / s.len() as f64;
+        let (first, last) = (mean(&a.losses[..15]), mean(&a.losses[45..]));
+        eprintln!("{f}: loss {first:.4} -> {last:.4}");
+        assert!(last < 0.8 * first, "{f}: loss {first:.4} -> {last:.4}");
+        // The EMA weights are not the raw weights (the EMA is applied).
+        assert_ne!(a.model_tensors, a.ema_tensors);
+    }
+}
+
+#[test]
+fn interrupted_training_resumes_bit_identically() {
+    let (dir, root) = smoke_world();
+    let straight_out = dir.path().join("straight");
+    let cut_out = dir.path().join("cut");
+    let straight = train_gen(&config(&root, &straight_out, "g", "edm", 17), &quiet()).unwrap();
+    let cfg = config(&root, &cut_out, "g", "edm", 17);
+    let first = train_gen(
+        &cfg,
+        &GenTrainOptions {
+            stop_after_steps: Some(7),
+            ..quiet()
+        },
+    )
+    .unwrap();
+    assert_eq!(first.steps, 7);
+    let resumed = train_gen(&cfg, &quiet()).unwrap();
+    assert_eq!(resumed.steps, 17);
+    assert_eq!(resumed.losses.first().map(|l| l.0), Some(7));
+    assert!(resumed.model_tensors == straight.model_tensors);
+    assert!(resumed.ema_tensors == straight.ema_tensors);
+    let losses: Vec<_> = first
+        .losses
+        .iter()
+        .chain(&resumed.losses)
+        .copied()
+        .collect();
+    assert_eq!(losses, straight.losses);
+    // The scalars file holds each step once after the resume.
+    let scalars =
+        hyperdet_train::run::scalars::read_jsonl(&cut_out.join("g/scalars.jsonl")).unwrap();
+    let steps: Vec<usize> = scalars
+        .iter()
+        .filter(|s| s.tag == "loss/total")
+        .map(|s| s.step)
+        .collect();
+    assert_eq!(steps, (0..17).collect::<Vec<_>>());
+    // A checkpoint of another config is refused, naming the file.
+    let other = config(&root, &cut_out, "g", "flow", 17);
+    let e = train_gen(&other, &quiet()).unwrap_err();
+    assert!(
+        format!("{e:#}").contains("checkpoint.hdck was written with another config"),
+        "{e:#}"
+    );
+}
+
+#[test]
+fn enhance_writes_hyper_clouds_and_the_detector_trains_on_them() {
+    let (dir, root) = smoke_world();
+    let out = dir.path().join("runs");
+    let cfg_path = dir.path().join("gen.toml");
+    std::fs::write(&cfg_path, config_text(&root, &out, "gen", "edm", 20)).unwrap();
+    let cfg = cfg_path.to_str().unwrap();
+    let t = ok(&hyperdet(&["train-gen", cfg]));
+    assert!(t.contains("20 steps in all"), "{t}");
+
+    // Refined clouds, independently of the generator, to compare the measured part against.
+    let refined = dir.path().join("refined");
+    ok(&hyperdet(&[
+        "refine",
+        root.to_str().unwrap(),
+        "--out",
+        refined.to_str().unwrap(),
+        "--no-targets",
+    ]));
+
+    let enh = dir.path().join("enhanced");
+    let e = enh.to_str().unwrap();
+    for split in ["mini_train", "mini_val"] {
+        let mut args = vec!["enhance", cfg, "--split", split, "--out", e];
+        if split == "mini_val" {
+            args.extend(["--eval", "--sweep-thresholds", "40,100", "--sweep-filling"]);
+            args.push("--json");
+        }
+        let o = hyperdet(&args);
+        let text = ok(&o);
+        if split == "mini_val" {
+            let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            assert_eq!(report["nfe"], 7, "{text}");
+            let rows = report["quality"].as_array().unwrap();
+            // the config's recovery, then 2 thresholds x (none, z_run)
+            assert_eq!(rows.len(), 5, "{text}");
+            for r in rows {
+                let f = r["summary"]["generated"]["f_score"].as_f64().unwrap();
+                assert!((0.0..=1.0).contains(&f), "{r}");
+                let c = r["summary"]["condition"]["f_score"].as_f64().unwrap();
+                assert!((0.0..=1.0).contains(&c), "{r}");
+            }
+            // A higher threshold never recovers more points (same samples).
+            let g = |i: usize| rows[i]["generated_per_frame"].as_f64().unwrap();
+            assert!(g(1) >= g(3), "{text}");
+            assert!(g(2) >= g(1), "filling adds points: {text}");
+        }
+    }
+    // Every entry: the measured points are exactly the refined cloud, then generated points.
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(enh.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["kind"], "enhanced");
+    assert_eq!(manifest["complete"], true);
+    let tokens = manifest["keyframes"].as_array().unwrap();
+    assert!(tokens.len() >= 4);
+    let mut generated = 0;
+    for t in tokens {
+        let t = t.as_str().unwrap();
+        let (hyper, _) = hyperdet_data::cloud_file::read(&enh.join(format!("{t}.hdcl"))).unwrap();
+        let (refd, _) =
+            hyperdet_data::cloud_file::read(&refined.join(format!("{t}.hdcl"))).unwrap();
+        let measured: Vec<_> = hyper
+            .points
+            .iter()
+            .filter(|p| p.origin == Origin::Measured)
+            .copied()
+            .collect();
+        assert_eq!(measured, refd.points, "keyframe {t}: measured part");
+        assert!(
+            hyper.points[..measured.len()]
+                .iter()
+                .all(|p| p.origin == Origin::Measured)
+        );
+        generated += hyper.len() - measured.len();
+    }
+    eprintln!(
+        "{generated} generated points over {} keyframes",
+        tokens.len()
+    );
+    // A rerun reuses every entry.
+    let again = ok(&hyperdet(&[
+        "enhance", cfg, "--split", "mini_val", "--out", e,
+    ]));
+    assert!(again.contains("(0 sampled)"), "{again}");
+
+    // The detector on the hyper input.
+    let det = dir.path().join("det.toml");
+    let det_text = format!(
+        r#"
+name = "det_hyper"
+out_dir = {out:?}
+[data]
+root = {root:?}
+train_split = "mini_train"
+val_split = "mini_val"
+input = "hyper"
+enhanced = {enh:?}
+[model]
+arch = "voxelnext"
+backbone_channels = [16, 16, 32, 32, 32, 32]
+blocks_per_stage = 1
+head_channels = 32
+class_groups = [["car"], ["truck"], ["pedestrian"]]
+[model.grid]
+range = [-51.2, -51.2, -3.0, 51.2, 51.2, 5.0]
+voxel_size = [0.4, 0.4, 0.25]
+[train]
+epochs = 1
+batch_size = 2
+lr = 3e-3
+"#
+    );
+    std::fs::write(&det, &det_text).unwrap();
+    let d = ok(&hyperdet(&["train-det", det.to_str().unwrap()]));
+    assert!(d.contains("mAP"), "{d}");
+
+    // Errors: hyper input without the cache; a cache of other refinement parameters.
+    let no_cache = det_text.replace(&format!("enhanced = {enh:?}\n"), "");
+    std::fs::write(&det, no_cache).unwrap();
+    let m = fails(&hyperdet(&["train-det", det.to_str().unwrap()]));
+    assert!(m.contains("data.enhanced"), "{m}");
+    let other = format!("{det_text}[data.refine]\nwindow_s = 0.2\n");
+    std::fs::write(&det, other).unwrap();
+    let m = fails(&hyperdet(&["train-det", det.to_str().unwrap()]));
+    assert!(m.contains("enhanced") && m.contains("refine"), "{m}");
+    // The refinement cache is not an enhanced cache.
+    let wrong = det_text.replace(&format!("{enh:?}"), &format!("{refined:?}"));
+    std::fs::write(&det, wrong).unwrap();
+    let m = fails(&hyperdet(&["train-det", det.to_str().unwrap()]));
+    assert!(m.contains(refined.to_str().unwrap()), "{m}");
+}
+
+#[test]
+fn bad_configs_and_checkpoints_are_errors_naming_the_key_or_file() {
+    let (dir, root) = smoke_world();
+    let out = dir.path().join("runs");
+    let base = config_text(&root, &out, "bad", "edm", 3);
+    let cases = [
+        (
+            base.replace("[views]", "[views]\nresolutoin = 3"),
+            "resolutoin",
+        ),
+        (
+            base.replace("resolution = 16", "resolution = 15"),
+            "views.resolution",
+        ),
+        (
+            base.replace("formulation = \"edm\"", "formulation = \"gan\""),
+            "gan",
+        ),
+        (base.replace("lr = 2e-3", "lr = -1.0"), "train.lr"),
+        (base.replace("ema = 0.9", "ema = 1.5"), "train.ema"),
+        (base.replace("groups = 8", "groups = 5"), "groups"),
+        (
+            base.replace("[edm]\nsteps = 4", "[edm]\nsteps = 0"),
+            "edm.steps",
+        ),
+        (
+            base.replace("[train]", "[recovery]\nthreshold = 300.0\n[train]"),
+            "recovery",
+        ),
+    ];
+    let path = dir.path().join("bad.toml");
+    for (text, needle) in cases {
+        std::fs::write(&path, &text).unwrap();
+        let m = fails(&hyperdet(&["train-gen", path.to_str().unwrap()]));
+        assert!(m.contains(needle), "{needle}: {m}");
+    }
+    // enhance without a trained checkpoint names it and the command that writes it.
+    std::fs::write(&path, &base).unwrap();
+    let e = dir.path().join("enh");
+    let m = fails(&hyperdet(&[
+        "enhance",
+        path.to_str().unwrap(),
+        "--out",
+        e.to_str().unwrap(),
+    ]));
+    assert!(
+        m.contains("checkpoint.hdck") && m.contains("train-gen"),
+        "{m}"
+    );
+    // A checkpoint of another network is refused.
+    ok(&hyperdet(&["train-gen", path.to_str().unwrap()]));
+    let other = base.replace("base_channels = 16", "base_channels = 8");
+    std::fs::write(&path, other).unwrap();
+    let m = fails(&hyperdet(&[
+        "enhance",
+        path.to_str().unwrap(),
+        "--out",
+        e.to_str().unwrap(),
+    ]));
+    assert!(m.contains("another config"), "{m}");
+    // A truncated checkpoint is refused, naming the file.
+    std::fs::write(&path, &base).unwrap();
+    let ck = out.join("bad/checkpoint.hdck");
+    let bytes = std::fs::read(&ck).unwrap();
+    std::fs::write(&ck, &bytes[..bytes.len() / 2]).unwrap();
+    let m = fails(&hyperdet(&[
+        "enhance",
+        path.to_str().unwrap(),
+        "--out",
+        e.to_str().unwrap(),
+    ]));
+    assert!(m.contains("checkpoint.hdck"), "{m}");
+    // Paper-scale and smoke configs parse.
+    for name in [
+        "gen_smoke_edm",
+        "gen_smoke_flow",
+        "gen_paper_edm",
+        "gen_paper_flow",
+    ] {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../experiments/{name}.toml"));
+        let c = GenConfig::load(&p).unwrap();
+        assert_eq!(
+            c.formulation,
+            if name.ends_with("flow") {
+                Formulation::Flow
+            } else {
+                Formulation::Edm
+            }
+        );
+    }
+}
