@@ -63,6 +63,8 @@ enum BenchCommand {
     Refine(hyperdet_train::refine_cmd::BenchRefineArgs),
     /// Detector forward latency per keyframe and training step time.
     Det(hyperdet_train::det::BenchDetArgs),
+    /// Generator: one denoiser evaluation, training step, sampling per keyframe, GFLOPs, peak RSS.
+    Gen(hyperdet_train::generator::BenchGenArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -134,6 +136,7 @@ fn run() -> Result<()> {
         Command::TrainDet(a) => hyperdet_train::det::train_det_main(&a)?,
         Command::Detect(a) => hyperdet_train::det::detect_cmd(&a)?,
         Command::Bench(BenchCommand::Det(a)) => hyperdet_train::det::bench_det_main(&a)?,
+        Command::Bench(BenchCommand::Gen(a)) => hyperdet_train::generator::bench_gen_main(&a)?,
         Command::Bench(BenchCommand::Refine(a)) => {
             hyperdet_train::refine_cmd::bench_refine_main(&a)?
         }

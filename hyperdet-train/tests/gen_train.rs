@@ -386,3 +386,58 @@ fn bad_configs_and_checkpoints_are_errors_naming_the_key_or_file() {
         );
     }
 }
+
+/// What CI runs of the generative stage: the committed smoke configs train EDM and flow
+/// matching on the `smoke` world, enhance both splits, and the smoke detector trains and
+/// evaluates on the hyper input.
+#[test]
+fn smoke_configs_train_enhance_and_detect() {
+    let (dir, root) = smoke_world();
+    let exp = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+    let out = dir.path().join("runs");
+    let (r, o) = (root.to_str().unwrap(), out.to_str().unwrap());
+    for f in ["edm", "flow"] {
+        let cfg = exp.join(format!("gen_smoke_{f}.toml"));
+        let c = cfg.to_str().unwrap();
+        let t = ok(&hyperdet(&["train-gen", c, "--data", r, "--out-dir", o]));
+        assert!(t.contains("200 steps in all"), "{t}");
+        let cache = dir.path().join(format!("smoke_{f}"));
+        for split in ["train", "mini_val"] {
+            let mut args = vec![
+                "enhance",
+                c,
+                "--data",
+                r,
+                "--out-dir",
+                o,
+                "--split",
+                split,
+                "--out",
+                cache.to_str().unwrap(),
+            ];
+            if split == "mini_val" {
+                args.push("--eval");
+            }
+            let e = ok(&hyperdet(&args));
+            eprintln!("{e}");
+        }
+    }
+    let det = std::fs::read_to_string(exp.join("voxelnext_smoke_hyper.toml"))
+        .unwrap()
+        .replace(
+            "enhanced = \"cache/smoke_edm\"",
+            &format!("enhanced = {:?}", dir.path().join("smoke_edm")),
+        );
+    let det_path = dir.path().join("det.toml");
+    std::fs::write(&det_path, det).unwrap();
+    let d = ok(&hyperdet(&[
+        "train-det",
+        det_path.to_str().unwrap(),
+        "--data",
+        r,
+        "--out-dir",
+        o,
+    ]));
+    assert!(d.contains("mAP"), "{d}");
+    eprintln!("{d}");
+}

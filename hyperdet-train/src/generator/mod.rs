@@ -209,3 +209,186 @@ pub fn render(r: &EnhanceReport) -> String {
     }
     s
 }
+
+#[derive(clap::Args)]
+pub struct BenchGenArgs {
+    /// Generator config (its views, network and formulation; no dataset is read).
+    pub config: PathBuf,
+    /// Repetitions of each measurement (the median is reported).
+    #[arg(long, default_value_t = 3)]
+    pub reps: usize,
+    /// Keyframes per measurement (3 images each); default: `train.batch_size`.
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Skip the training step.
+    #[arg(long)]
+    pub no_train: bool,
+    /// Skip the full sampler (one denoiser evaluation is still timed).
+    #[arg(long)]
+    pub no_sample: bool,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What `hyperdet bench gen` measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GenBench {
+    pub name: String,
+    pub resolution: usize,
+    pub keyframes: usize,
+    pub threads: usize,
+    pub params: u64,
+    /// Analytic GFLOPs of one network evaluation per image (norms included) and per keyframe
+    /// sample (three views x NFE).
+    pub gflops_per_eval: f64,
+    pub gflops_per_keyframe_sample: f64,
+    pub nfe: usize,
+    /// Median ms of one denoiser evaluation of the batch (3 x keyframes images).
+    pub eval_ms: f64,
+    /// Median ms of one training step (loss, backward, Adam, EMA) of the batch.
+    pub train_step_ms: Option<f64>,
+    /// Median ms per keyframe of the full sampler.
+    pub sample_ms_per_keyframe: Option<f64>,
+    /// Peak resident memory of the process (VmHWM), MiB.
+    pub peak_rss_mib: Option<f64>,
+}
+
+/// The process's peak resident set (Linux `VmHWM`), MiB.
+pub fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Times the generator of a config on random {-1, 1} views of its resolution.
+pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
+    use burn::module::Module;
+    use burn::optim::GradientsParams;
+    use burn::tensor::{Device, Tensor, TensorData};
+    use rand::{Rng, SeedableRng};
+    let cfg = GenConfig::load(&a.config)?;
+    let k = a.batch.unwrap_or(cfg.train.batch_size).max(1);
+    let r = cfg.views.resolution;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let n = 3 * k * r * r;
+    let mut occ = |p: f64| -> Vec<f32> {
+        (0..n)
+            .map(|_| if rng.random_bool(p) { 1.0 } else { -1.0 })
+            .collect()
+    };
+    let (x0v, cv) = (occ(0.02), occ(0.01));
+    let views = train::view_indices(k);
+    let unet = cfg.net.unet();
+    let cost = hyperdet_gen::flops::unet_cost(&unet, r, true)?;
+    let plain = Device::flex();
+    let net = train::init_net(&cfg, &plain)?.valid();
+    let tensor = |v: &[f32], d: &Device| {
+        Tensor::<4>::from_data(TensorData::new(v.to_vec(), [3 * k, 1, r, r]), d)
+    };
+    let reps = a.reps.max(1);
+    let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+        f()?; // warm-up
+        let mut ms = Vec::new();
+        for _ in 0..reps {
+            let t = Instant::now();
+            f()?;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        Ok(median(&ms))
+    };
+    let edm = cfg.edm.edm();
+    let eval_ms = time(&mut || {
+        let out = edm.denoise(
+            &net,
+            tensor(&x0v, &plain),
+            &vec![1.0; 3 * k],
+            tensor(&cv, &plain),
+            &views,
+        )?;
+        let _ = out.into_data();
+        Ok(())
+    })?;
+    let train_step_ms = if a.no_train {
+        None
+    } else {
+        let ad = plain.clone().autodiff();
+        let mut model = train::init_net(&cfg, &ad)?;
+        let mut ema = model.valid();
+        let mut state = crate::run::optim::AdamState::default();
+        let opt = cfg.train.optimizer();
+        let mut step_rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        Some(time(&mut || {
+            let l = train::loss(
+                &cfg,
+                &model,
+                tensor(&x0v, &ad),
+                tensor(&cv, &ad),
+                &views,
+                &mut step_rng,
+            )?;
+            let grads = GradientsParams::from_grads(l.backward(), &model);
+            let (m, ..) = crate::run::optim::step(model.clone(), grads, &mut state, &opt, 1000);
+            model = m;
+            ema = crate::run::ema::update(ema.clone(), &model, 0.999)?;
+            Ok(())
+        })?)
+    };
+    let sample_ms_per_keyframe = if a.no_sample {
+        None
+    } else {
+        let noise = {
+            let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+            (0..n)
+                .map(|_| hyperdet_gen::noise::standard_normal(&mut g) as f32)
+                .collect::<Vec<f32>>()
+        };
+        Some(
+            time(&mut || {
+                let s = train::sample_with(&cfg, &net, tensor(&cv, &plain), noise.clone())?;
+                let _ = s.x.into_data();
+                Ok(())
+            })? / k as f64,
+        )
+    };
+    let b = GenBench {
+        name: cfg.name.clone(),
+        resolution: r,
+        keyframes: k,
+        threads: rayon::current_num_threads(),
+        params: cost.params,
+        gflops_per_eval: cost.gflops(),
+        gflops_per_keyframe_sample: cost.gflops() * 3.0 * cfg.nfe() as f64,
+        nfe: cfg.nfe(),
+        eval_ms,
+        train_step_ms,
+        sample_ms_per_keyframe,
+        peak_rss_mib: peak_rss_mib(),
+    };
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+    } else {
+        let o = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.0}"));
+        println!(
+            "{} ({} px, {} keyframes = {} images, {} threads): {:.2} M params, {:.2} GFLOPs per evaluation per image",
+            b.name,
+            r,
+            k,
+            3 * k,
+            b.threads,
+            b.params as f64 / 1e6,
+            b.gflops_per_eval
+        );
+        println!(
+            "  one denoiser evaluation {:.0} ms; training step {} ms; sampling (NFE {}) {} ms per keyframe ({:.1} GFLOPs); peak RSS {} MiB",
+            b.eval_ms,
+            o(b.train_step_ms),
+            b.nfe,
+            o(b.sample_ms_per_keyframe),
+            b.gflops_per_keyframe_sample,
+            o(b.peak_rss_mib)
+        );
+    }
+    Ok(())
+}
