@@ -46,6 +46,8 @@ enum Command {
     Eval(hyperdet_train::eval_cmd::EvalArgs),
     /// Train the generator (EDM diffusion or flow matching) from a config; resumes from the run's checkpoint.
     TrainGen(hyperdet_train::generator::TrainGenArgs),
+    /// Distil a trained EDM generator into a one-step consistency student; resumes from the run's checkpoint.
+    Distill(hyperdet_train::generator::DistillArgs),
     /// Write the hyper cloud of every keyframe of a split with a trained generator (and score it: --eval).
     Enhance(hyperdet_train::generator::EnhanceArgs),
     /// Train a detector (VoxelNeXt or CenterPoint) from an experiment config; resumes from the run's checkpoint.
@@ -132,6 +134,7 @@ fn run() -> Result<()> {
         Command::Refine(a) => hyperdet_train::refine_cmd::refine_main(&a)?,
         Command::Quality(a) => hyperdet_train::refine_cmd::quality_main(&a)?,
         Command::TrainGen(a) => hyperdet_train::generator::train_gen_main(&a)?,
+        Command::Distill(a) => hyperdet_train::generator::distill_main(&a)?,
         Command::Enhance(a) => hyperdet_train::generator::enhance_main(&a)?,
         Command::TrainDet(a) => hyperdet_train::det::train_det_main(&a)?,
         Command::Detect(a) => hyperdet_train::det::detect_cmd(&a)?,

@@ -4,7 +4,8 @@
 //!
 //! Per batch of keyframes: condition views of `P~`, the sampler from per-keyframe seeded noise
 //! ([`super::train::keyframe_noise`]), recovery ([`hyperdet_gen::recovery`]), one cache entry
-//! each. Entries of the same key already in the cache are kept (an interrupted enhance
+//! each. The generator is a trained model with its own sampler or a distilled one-step student
+//! ([`Generator::load`] tells them apart by the config). Entries of the same key already in the cache are kept (an interrupted enhance
 //! resumes); a cache of another key is rebuilt, said on stderr.
 
 use anyhow::{Context, Result, bail};
@@ -14,6 +15,8 @@ use hyperdet_data::cloud::{HyperCloud, Origin};
 use hyperdet_data::hash::fnv1a_hex;
 use hyperdet_data::refine::cache::{DatasetId, Previous, RefineKey};
 use hyperdet_gen::quality::{FrameQuality, QualitySummary, frame_quality, summarize};
+use hyperdet_gen::consistency::ConsistencyConfig;
+use hyperdet_gen::edm::Sampled;
 use hyperdet_gen::recovery::{Filling, RecoveryConfig, recover, recover_batch};
 use hyperdet_gen::unet::ViewNets;
 use hyperdet_gen::views::condition_batch;
@@ -25,7 +28,8 @@ use super::config::{Formulation, GenConfig};
 use super::data::{
     EnhanceEntry, EnhanceKey, EnhancedCache, GenFrame, GeneratorKey, load_frames, measured_only,
 };
-use super::train::{checkpoint_path, keyframe_noise, load_sampler, sample_with};
+use super::distill::{Distill, DistillConfig};
+use super::train::{checkpoint_path, keyframe_noise, load_sampler, sample_with, view_indices};
 use crate::run::progress::bar;
 
 /// Options of one [`enhance`] call.
@@ -34,8 +38,6 @@ pub struct EnhanceOptions {
     pub split: String,
     /// The cache directory to write.
     pub out: PathBuf,
-    /// Generator checkpoint (default: the run's `checkpoint.hdck`).
-    pub checkpoint: Option<PathBuf>,
     /// At most this many keyframes of the split (the first ones).
     pub max_frames: Option<usize>,
     /// Also compute the Table 3 metrics (needs the LiDAR for the targets).
@@ -80,74 +82,194 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     v.get(v.len() / 2).copied()
 }
 
-/// The key of the cache `cfg` with `checkpoint` writes for `ds`.
-pub fn enhance_key(ds: &Dataset, cfg: &GenConfig, checkpoint: &Path) -> Result<EnhanceKey> {
-    let bytes = std::fs::read(checkpoint)
-        .with_context(|| format!("reading generator checkpoint {}", checkpoint.display()))?;
-    let sampler = match cfg.formulation {
-        Formulation::Edm => serde_json::to_value(&cfg.edm)?,
-        Formulation::Flow => serde_json::to_value(&cfg.flow)?,
-    };
-    Ok(EnhanceKey {
-        source: RefineKey {
-            dataset: DatasetId::of(ds)?,
-            refine: cfg.data.refine.clone(),
-            targets: None,
-        },
-        generator: GeneratorKey {
-            model: cfg.formulation.name().into(),
-            views: cfg.views.clone(),
-            nfe: cfg.nfe(),
-            sampler,
-            recovery: cfg.recovery.clone(),
-            sample_seed: cfg.sample.seed,
-            ema: cfg.sample.use_ema,
-            checkpoint: fnv1a_hex(&bytes),
-        },
-    })
+/// How a generator samples.
+#[derive(Debug, Clone)]
+pub enum Sampler {
+    /// The trained model's own sampler (EDM Heun or flow-matching Euler).
+    Teacher,
+    /// A distilled consistency student: `f(smax z, smax)`, then one more step per `tau`.
+    Student { cm: ConsistencyConfig, taus: Vec<f64> },
 }
 
-/// Predicted views `[3k, 1, R, R]` of `frames` (their measured points condition).
-pub fn predict(
-    cfg: &GenConfig,
-    net: &ViewNets,
-    frames: &[&GenFrame],
-    device: &Device,
-) -> Result<(Vec<f32>, usize)> {
-    let clouds: Vec<&HyperCloud> = frames.iter().map(|f| &f.cloud).collect();
-    let cond = condition_batch(&clouds, &cfg.views)?;
-    let pixels = cfg.views.pixels();
-    let noise: Vec<f32> = frames
-        .iter()
-        .flat_map(|f| keyframe_noise(&f.token, cfg.sample.seed, pixels))
-        .collect();
-    let c = Tensor::<4>::from_data(TensorData::new(cond.data, cond.shape), device);
-    let s = sample_with(cfg, net, c, noise)?;
-    let pred =
-        s.x.into_data()
+/// A trained generator ready to sample: the (teacher's) config, the network, how it samples
+/// and the checkpoint it came from.
+pub struct Generator {
+    /// Views, data, recovery, quality and sampling seed / batch (the teacher's for a student).
+    pub cfg: GenConfig,
+    /// Name of the run reports go to (the student's for a student).
+    pub name: String,
+    pub run_dir: PathBuf,
+    pub net: ViewNets,
+    pub sampler: Sampler,
+    pub checkpoint: PathBuf,
+}
+
+impl Generator {
+    /// The generator of a `train-gen` config (its EMA weights) or of a `distill` config (its
+    /// student), told apart by the file (a distillation config names a `teacher`).
+    pub fn load(
+        path: &Path,
+        checkpoint: Option<&Path>,
+        data: Option<&Path>,
+        out_dir: Option<&Path>,
+        device: &Device,
+    ) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading config {}", path.display()))?;
+        if DistillConfig::is_distill(&text) {
+            if checkpoint.is_some() {
+                bail!("--checkpoint is for train-gen configs; a student is read from its distill run");
+            }
+            let d = Distill::load(path, data, out_dir)?;
+            let net = d.load_student(device)?;
+            return Ok(Self {
+                name: d.cfg.name.clone(),
+                run_dir: d.run_dir(),
+                sampler: Sampler::Student {
+                    cm: d.consistency(),
+                    taus: d.cfg.sample.taus.clone(),
+                },
+                checkpoint: d.checkpoint(),
+                cfg: d.teacher,
+                net,
+            });
+        }
+        let mut cfg = GenConfig::load(path)?;
+        if let Some(d) = data {
+            cfg.data.root = d.to_path_buf();
+        }
+        if let Some(o) = out_dir {
+            cfg.out_dir = o.to_path_buf();
+        }
+        let ck = checkpoint
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| checkpoint_path(&cfg.run_dir()));
+        if !ck.exists() {
+            bail!(
+                "generator checkpoint {} does not exist (train it: hyperdet train-gen <CONFIG>, or pass --checkpoint)",
+                ck.display()
+            );
+        }
+        let net = load_sampler(&cfg, &ck, device)?;
+        Ok(Self {
+            name: cfg.name.clone(),
+            run_dir: cfg.run_dir(),
+            cfg,
+            net,
+            sampler: Sampler::Teacher,
+            checkpoint: ck,
+        })
+    }
+
+    /// `edm`, `flow` or `consistency`.
+    pub fn model(&self) -> &'static str {
+        match self.sampler {
+            Sampler::Teacher => self.cfg.formulation.name(),
+            Sampler::Student { .. } => "consistency",
+        }
+    }
+
+    /// Network evaluations per view of one sample.
+    pub fn nfe(&self) -> usize {
+        match &self.sampler {
+            Sampler::Teacher => self.cfg.nfe(),
+            Sampler::Student { taus, .. } => 1 + taus.len(),
+        }
+    }
+
+    /// The key of the cache this generator writes for `ds`.
+    pub fn key(&self, ds: &Dataset) -> Result<EnhanceKey> {
+        let bytes = std::fs::read(&self.checkpoint).with_context(|| {
+            format!("reading generator checkpoint {}", self.checkpoint.display())
+        })?;
+        let cfg = &self.cfg;
+        let sampler = match (&self.sampler, cfg.formulation) {
+            (Sampler::Student { cm, taus }, _) => {
+                serde_json::json!({ "consistency_steps": cm.steps, "ema": cm.ema, "taus": taus })
+            }
+            (Sampler::Teacher, Formulation::Edm) => serde_json::to_value(&cfg.edm)?,
+            (Sampler::Teacher, Formulation::Flow) => serde_json::to_value(&cfg.flow)?,
+        };
+        Ok(EnhanceKey {
+            source: RefineKey {
+                dataset: DatasetId::of(ds)?,
+                refine: cfg.data.refine.clone(),
+                targets: None,
+            },
+            generator: GeneratorKey {
+                model: self.model().into(),
+                views: cfg.views.clone(),
+                nfe: self.nfe(),
+                sampler,
+                recovery: cfg.recovery.clone(),
+                sample_seed: cfg.sample.seed,
+                ema: cfg.sample.use_ema,
+                checkpoint: fnv1a_hex(&bytes),
+            },
+        })
+    }
+
+    /// Predicted views `[3k, 1, R, R]` of `frames` (their measured points condition) and the
+    /// number of network evaluations per view.
+    pub fn predict(&self, frames: &[&GenFrame], device: &Device) -> Result<(Vec<f32>, usize)> {
+        let cfg = &self.cfg;
+        let clouds: Vec<&HyperCloud> = frames.iter().map(|f| &f.cloud).collect();
+        let cond = condition_batch(&clouds, &cfg.views)?;
+        let pixels = cfg.views.pixels();
+        let draws = match &self.sampler {
+            Sampler::Teacher => 1,
+            Sampler::Student { taus, .. } => 1 + taus.len(),
+        };
+        // Per keyframe: `draws` blocks of three views of unit noise.
+        let per: Vec<Vec<f32>> = frames
+            .iter()
+            .map(|f| keyframe_noise(&f.token, cfg.sample.seed, draws * pixels))
+            .collect();
+        let block = 3 * pixels;
+        let noise_of = |d: usize| -> Vec<f32> {
+            per.iter()
+                .flat_map(|v| v[d * block..(d + 1) * block].iter().copied())
+                .collect()
+        };
+        let dims = cond.shape;
+        let c = Tensor::<4>::from_data(TensorData::new(cond.data, dims), device);
+        let s = match &self.sampler {
+            Sampler::Teacher => sample_with(cfg, &self.net, c, noise_of(0))?,
+            Sampler::Student { cm, taus } => {
+                let views = view_indices(dims[0] / 3);
+                let b = views.len();
+                let z = |d: usize| Tensor::<4>::from_data(TensorData::new(noise_of(d), dims), device);
+                let smax = cm.sigma_max;
+                let mut x =
+                    cm.consistency_fn(&self.net, z(0) * smax, &vec![smax; b], c.clone(), &views)?;
+                for (i, &tau) in taus.iter().enumerate() {
+                    let xt = x.clamp(-1.0, 1.0)
+                        + z(i + 1) * (tau * tau - cm.sigma_min * cm.sigma_min).sqrt();
+                    x = cm.consistency_fn(&self.net, xt, &vec![tau; b], c.clone(), &views)?;
+                }
+                Sampled {
+                    x: x.clamp(-1.0, 1.0),
+                    nfe: 1 + taus.len(),
+                }
+            }
+        };
+        let pred = s
+            .x
+            .into_data()
             .convert::<f32>()
             .try_to_vec::<f32>()
             .map_err(|e| anyhow::anyhow!("reading sampled views: {e:?}"))?;
-    Ok((pred, s.nfe))
+        Ok((pred, s.nfe))
+    }
 }
 
 /// Runs the generator over a split into the cache at `opts.out`.
-pub fn enhance(cfg: &GenConfig, opts: &EnhanceOptions) -> Result<EnhanceReport> {
+pub fn enhance(g: &Generator, opts: &EnhanceOptions) -> Result<EnhanceReport> {
+    let cfg = &g.cfg;
     let ds = Dataset::open(&cfg.data.root)
         .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
-    let ck = opts
-        .checkpoint
-        .clone()
-        .unwrap_or_else(|| checkpoint_path(&cfg.run_dir()));
-    if !ck.exists() {
-        bail!(
-            "generator checkpoint {} does not exist (train it: hyperdet train-gen <CONFIG>, or pass --checkpoint)",
-            ck.display()
-        );
-    }
     let device = Device::flex();
-    let net = load_sampler(cfg, &ck, &device)?;
-    let key = enhance_key(&ds, cfg, &ck)?;
+    let key = g.key(&ds)?;
     let mut tokens = ds.split_keyframes(&opts.split)?;
     if let Some(n) = opts.max_frames {
         tokens.truncate(n);
@@ -180,7 +302,7 @@ pub fn enhance(cfg: &GenConfig, opts: &EnhanceOptions) -> Result<EnhanceReport> 
     let pb = bar(todo.len() as u64, opts.quiet, "enhance");
     let mut sample_ms = Vec::new();
     let mut recovery_ms = Vec::new();
-    let mut nfe = cfg.nfe();
+    let mut nfe = g.nfe();
     // Predictions are kept for the sweep only when asked to evaluate.
     let mut preds: Vec<Option<Vec<f32>>> = vec![None; frames.len()];
     let block = 3 * cfg.views.pixels();
@@ -195,7 +317,7 @@ pub fn enhance(cfg: &GenConfig, opts: &EnhanceOptions) -> Result<EnhanceReport> 
             .collect();
         let refs: Vec<&GenFrame> = batch.iter().collect();
         let ts = Instant::now();
-        let (pred, n) = predict(cfg, &net, &refs, &device)?;
+        let (pred, n) = g.predict(&refs, &device)?;
         nfe = n;
         let t1 = Instant::now();
         let clouds: Vec<&HyperCloud> = chunk.iter().map(|&i| &inputs[i]).collect();
@@ -251,7 +373,7 @@ pub fn enhance(cfg: &GenConfig, opts: &EnhanceOptions) -> Result<EnhanceReport> 
                     })
                     .collect();
                 let refs: Vec<&GenFrame> = batch.iter().collect();
-                let (pred, _) = predict(cfg, &net, &refs, &device)?;
+                let (pred, _) = g.predict(&refs, &device)?;
                 for (j, &i) in chunk.iter().enumerate() {
                     preds[i] = Some(pred[j * block..(j + 1) * block].to_vec());
                 }
@@ -272,12 +394,12 @@ pub fn enhance(cfg: &GenConfig, opts: &EnhanceOptions) -> Result<EnhanceReport> 
         }
     }
     let report = EnhanceReport {
-        name: cfg.name.clone(),
+        name: g.name.clone(),
         split: opts.split.clone(),
         keyframes: frames.len(),
         sampled: todo.len(),
         resolution: cfg.views.resolution,
-        formulation: cfg.formulation.name().into(),
+        formulation: g.model().into(),
         nfe,
         sample_ms_per_frame: median(sample_ms),
         recovery_ms_per_frame: median(recovery_ms),
@@ -286,7 +408,7 @@ pub fn enhance(cfg: &GenConfig, opts: &EnhanceOptions) -> Result<EnhanceReport> 
         key_hash: cache.manifest().key_hash.clone(),
         quality,
     };
-    let run = cfg.run_dir();
+    let run = g.run_dir.clone();
     std::fs::create_dir_all(&run).with_context(|| format!("creating {}", run.display()))?;
     hyperdet_data::atomic::write_atomic(
         &run.join(format!("enhance_{}.json", opts.split)),

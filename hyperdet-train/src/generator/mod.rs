@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod data;
+pub mod distill;
 pub mod enhance;
 pub mod train;
 
@@ -12,7 +13,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 pub use config::GenConfig;
-pub use enhance::{EnhanceOptions, EnhanceReport, enhance};
+pub use distill::{Distill, DistillConfig, DistillOptions, DistillOutcome, distill};
+pub use enhance::{EnhanceOptions, EnhanceReport, Generator, enhance};
 pub use train::{GenTrainOptions, GenTrainOutcome, train_gen};
 
 #[derive(clap::Args)]
@@ -94,8 +96,60 @@ pub fn train_gen_main(a: &TrainGenArgs) -> Result<()> {
 }
 
 #[derive(clap::Args)]
+pub struct DistillArgs {
+    /// Distillation config (TOML; names its EDM teacher's config; see `experiments/distill_*.toml`).
+    pub config: PathBuf,
+    /// Start from scratch even if the run directory has a checkpoint.
+    #[arg(long)]
+    pub restart: bool,
+    /// Override the teacher's `data.root`.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Override `out_dir` (of both the teacher's run and this one).
+    #[arg(long)]
+    pub out_dir: Option<PathBuf>,
+    /// Stop after this many steps in all (a checkpoint is written; rerun to resume).
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+}
+
+pub fn distill_main(a: &DistillArgs) -> Result<()> {
+    let d = Distill::load(&a.config, a.data.as_deref(), a.out_dir.as_deref())?;
+    let t0 = Instant::now();
+    let out = distill(
+        &d,
+        &DistillOptions {
+            resume: !a.restart,
+            stop_after_steps: a.stop_after,
+            quiet: false,
+        },
+    )?;
+    eprintln!(
+        "{} (student of {}): {} steps in all, {} this run in {:.1} s (median step {:.0} ms); checkpoint {}",
+        d.cfg.name,
+        d.teacher.name,
+        out.steps,
+        out.step_ms.len(),
+        t0.elapsed().as_secs_f64(),
+        median(&out.step_ms),
+        d.checkpoint().display()
+    );
+    if out.losses.len() >= 2 {
+        let k = (out.losses.len() / 10).max(1);
+        let mean = |s: &[(usize, f64)]| s.iter().map(|x| x.1).sum::<f64>() / s.len() as f64;
+        eprintln!(
+            "consistency loss {:.5} (mean of the first {k} steps) -> {:.5} (mean of the last {k})",
+            mean(&out.losses[..k]),
+            mean(&out.losses[out.losses.len() - k..])
+        );
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
 pub struct EnhanceArgs {
-    /// Generator config (the one it was trained with; sampling and recovery settings may differ).
+    /// Generator config (the one it was trained with; sampling and recovery settings may
+    /// differ), or a distillation config (its one-step student samples).
     pub config: PathBuf,
     /// Split to enhance.
     #[arg(long, default_value = "val")]
@@ -131,18 +185,23 @@ pub struct EnhanceArgs {
 }
 
 pub fn enhance_main(a: &EnhanceArgs) -> Result<()> {
-    let cfg = load(&a.config, &a.data, &a.out_dir)?;
     if !a.sweep_thresholds.is_empty() && !a.eval {
         bail!("--sweep-thresholds needs --eval (the sweep is scored, not written)");
     }
-    let sweep = enhance::threshold_sweep(&cfg.recovery, &a.sweep_thresholds, a.sweep_filling);
+    let g = Generator::load(
+        &a.config,
+        a.checkpoint.as_deref(),
+        a.data.as_deref(),
+        a.out_dir.as_deref(),
+        &burn::tensor::Device::flex(),
+    )?;
+    let sweep = enhance::threshold_sweep(&g.cfg.recovery, &a.sweep_thresholds, a.sweep_filling);
     let t0 = Instant::now();
     let r = enhance(
-        &cfg,
+        &g,
         &EnhanceOptions {
             split: a.split.clone(),
             out: a.out.clone(),
-            checkpoint: a.checkpoint.clone(),
             max_frames: a.max_frames,
             evaluate: a.eval,
             sweep,

@@ -296,6 +296,12 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
 /// `sample.use_ema = false`, on `device` (no autodiff). The checkpoint must have been trained
 /// under `cfg`'s [`GenConfig::training_identity`] (an error naming the file otherwise).
 pub fn load_sampler(cfg: &GenConfig, checkpoint: &Path, device: &Device) -> Result<ViewNets> {
+    Ok(load_weights(cfg, checkpoint, device)?.valid())
+}
+
+/// [`load_sampler`]'s weights on `device` as they are (on an autodiff device: trainable, as
+/// distillation's student starts).
+pub fn load_weights(cfg: &GenConfig, checkpoint: &Path, device: &Device) -> Result<ViewNets> {
     let ck = Checkpoint::read(checkpoint)?;
     ck.check_config(&cfg.training_identity()?, checkpoint)?;
     let net = init_net(cfg, device)?;
@@ -304,5 +310,5 @@ pub fn load_sampler(cfg: &GenConfig, checkpoint: &Path, device: &Device) -> Resu
     } else {
         MODEL_GROUP
     };
-    Ok(ck.load_module(group, net)?.valid())
+    ck.load_module(group, net)
 }
