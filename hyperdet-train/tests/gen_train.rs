@@ -441,3 +441,88 @@ fn smoke_configs_train_enhance_and_detect() {
     assert!(d.contains("mAP"), "{d}");
     eprintln!("{d}");
 }
+
+/// Consistency distillation: the student starts as the teacher, training moves it, an
+/// interrupted run resumes bit-identically, the student samples in one network evaluation
+/// through `enhance`, and a flow teacher or a missing teacher checkpoint is refused.
+#[test]
+fn distillation_resumes_bit_identically_and_samples_in_one_step() {
+    use hyperdet_train::generator::{Distill, DistillOptions, distill};
+    let (dir, root) = smoke_world();
+    let out = dir.path().join("runs");
+    let teacher = dir.path().join("teacher.toml");
+    std::fs::write(&teacher, config_text(&root, &out, "teacher", "edm", 10)).unwrap();
+    let dcfg = |name: &str, teacher: &str| {
+        format!(
+            "name = \"{name}\"\nout_dir = {out:?}\nteacher = \"{teacher}\"\n[consistency]\nsteps = 8\n[train]\nsteps = 12\nbatch_size = 2\nlr = 1e-3\nseed = 4\ncheckpoint_every = 3\n"
+        )
+    };
+    let dpath = dir.path().join("distill.toml");
+    std::fs::write(&dpath, dcfg("student", "teacher.toml")).unwrap();
+    // No teacher checkpoint yet.
+    let m = fails(&hyperdet(&["distill", dpath.to_str().unwrap()]));
+    assert!(
+        m.contains("teacher checkpoint") && m.contains("train-gen"),
+        "{m}"
+    );
+    let teacher_run = train_gen(&GenConfig::load(&teacher).unwrap(), &quiet()).unwrap();
+    let d = Distill::load(&dpath, None, None).unwrap();
+    let q = DistillOptions {
+        resume: true,
+        stop_after_steps: None,
+        quiet: true,
+    };
+    let straight = distill(&d, &q).unwrap();
+    assert_eq!(straight.steps, 12);
+    assert_ne!(
+        straight.student_tensors, teacher_run.ema_tensors,
+        "distillation did not move the student"
+    );
+    // Interrupted at step 5 and resumed, in another run directory.
+    std::fs::write(&dpath, dcfg("student2", "teacher.toml")).unwrap();
+    let d2 = Distill::load(&dpath, None, None).unwrap();
+    let first = distill(
+        &d2,
+        &DistillOptions {
+            stop_after_steps: Some(5),
+            ..q.clone()
+        },
+    )
+    .unwrap();
+    assert_eq!(first.steps, 5);
+    let resumed = distill(&d2, &q).unwrap();
+    assert!(resumed.student_tensors == straight.student_tensors);
+    assert!(resumed.target_tensors == straight.target_tensors);
+    let losses: Vec<_> = first
+        .losses
+        .iter()
+        .chain(&resumed.losses)
+        .copied()
+        .collect();
+    assert_eq!(losses, straight.losses);
+    // The student samples through enhance in one evaluation.
+    let enh = dir.path().join("student_cache");
+    let o = hyperdet(&[
+        "enhance",
+        dpath.to_str().unwrap(),
+        "--split",
+        "mini_val",
+        "--out",
+        enh.to_str().unwrap(),
+        "--eval",
+        "--json",
+    ]);
+    ok(&o);
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["nfe"], 1);
+    assert_eq!(report["formulation"], "consistency");
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(enh.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["key"]["generator"]["model"], "consistency");
+    // A flow teacher is refused.
+    let flow = dir.path().join("flow.toml");
+    std::fs::write(&flow, config_text(&root, &out, "flowt", "flow", 2)).unwrap();
+    std::fs::write(&dpath, dcfg("student3", "flow.toml")).unwrap();
+    let m = fails(&hyperdet(&["distill", dpath.to_str().unwrap()]));
+    assert!(m.contains("needs an EDM teacher"), "{m}");
+}

@@ -156,8 +156,8 @@ impl Distill {
         } else {
             cfg.teacher.clone()
         };
-        let mut teacher = GenConfig::load(&tpath)
-            .with_context(|| format!("teacher of {}", path.display()))?;
+        let mut teacher =
+            GenConfig::load(&tpath).with_context(|| format!("teacher of {}", path.display()))?;
         if teacher.formulation != Formulation::Edm {
             bail!(
                 "config {}: teacher {} is a {} model; consistency distillation needs an EDM teacher",

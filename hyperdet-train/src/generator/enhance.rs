@@ -14,9 +14,9 @@ use hyperdet_data::Dataset;
 use hyperdet_data::cloud::{HyperCloud, Origin};
 use hyperdet_data::hash::fnv1a_hex;
 use hyperdet_data::refine::cache::{DatasetId, Previous, RefineKey};
-use hyperdet_gen::quality::{FrameQuality, QualitySummary, frame_quality, summarize};
 use hyperdet_gen::consistency::ConsistencyConfig;
 use hyperdet_gen::edm::Sampled;
+use hyperdet_gen::quality::{FrameQuality, QualitySummary, frame_quality, summarize};
 use hyperdet_gen::recovery::{Filling, RecoveryConfig, recover, recover_batch};
 use hyperdet_gen::unet::ViewNets;
 use hyperdet_gen::views::condition_batch;
@@ -88,7 +88,10 @@ pub enum Sampler {
     /// The trained model's own sampler (EDM Heun or flow-matching Euler).
     Teacher,
     /// A distilled consistency student: `f(smax z, smax)`, then one more step per `tau`.
-    Student { cm: ConsistencyConfig, taus: Vec<f64> },
+    Student {
+        cm: ConsistencyConfig,
+        taus: Vec<f64>,
+    },
 }
 
 /// A trained generator ready to sample: the (teacher's) config, the network, how it samples
@@ -118,7 +121,9 @@ impl Generator {
             .with_context(|| format!("reading config {}", path.display()))?;
         if DistillConfig::is_distill(&text) {
             if checkpoint.is_some() {
-                bail!("--checkpoint is for train-gen configs; a student is read from its distill run");
+                bail!(
+                    "--checkpoint is for train-gen configs; a student is read from its distill run"
+                );
             }
             let d = Distill::load(path, data, out_dir)?;
             let net = d.load_student(device)?;
@@ -238,7 +243,8 @@ impl Generator {
             Sampler::Student { cm, taus } => {
                 let views = view_indices(dims[0] / 3);
                 let b = views.len();
-                let z = |d: usize| Tensor::<4>::from_data(TensorData::new(noise_of(d), dims), device);
+                let z =
+                    |d: usize| Tensor::<4>::from_data(TensorData::new(noise_of(d), dims), device);
                 let smax = cm.sigma_max;
                 let mut x =
                     cm.consistency_fn(&self.net, z(0) * smax, &vec![smax; b], c.clone(), &views)?;
@@ -253,12 +259,11 @@ impl Generator {
                 }
             }
         };
-        let pred = s
-            .x
-            .into_data()
-            .convert::<f32>()
-            .try_to_vec::<f32>()
-            .map_err(|e| anyhow::anyhow!("reading sampled views: {e:?}"))?;
+        let pred =
+            s.x.into_data()
+                .convert::<f32>()
+                .try_to_vec::<f32>()
+                .map_err(|e| anyhow::anyhow!("reading sampled views: {e:?}"))?;
         Ok((pred, s.nfe))
     }
 }
