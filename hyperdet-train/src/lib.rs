@@ -10,11 +10,13 @@
 //! - [`refine_cmd`]: `hyperdet refine` / `quality` / `bench refine`, the refinement cache;
 //! - [`generator`]: `hyperdet train-gen` / `enhance`, the generative foreground enhancement;
 //! - [`det`]: `hyperdet train-det` / `detect` / `bench det`, detector training and inference;
+//! - [`infer`]: `hyperdet infer`, the deployed radar-only pipeline with per-stage latency;
 //! - [`eval_cmd`]: `hyperdet eval`, scoring a submission.
 
 pub mod det;
 pub mod eval_cmd;
 pub mod generator;
+pub mod infer;
 pub mod info;
 pub mod refine_cmd;
 pub mod run;

@@ -54,6 +54,8 @@ enum Command {
     TrainDet(hyperdet_train::det::TrainDetArgs),
     /// Run a trained detector over a split and write a submission JSON.
     Detect(hyperdet_train::det::DetectArgs),
+    /// The deployed radar-only pipeline: raw radar sweeps -> refinement -> generator -> detector -> submission, with per-stage latency.
+    Infer(hyperdet_train::infer::InferArgs),
     /// Benchmarks of the hot paths.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -137,6 +139,7 @@ fn run() -> Result<()> {
         Command::Distill(a) => hyperdet_train::generator::distill_main(&a)?,
         Command::Enhance(a) => hyperdet_train::generator::enhance_main(&a)?,
         Command::TrainDet(a) => hyperdet_train::det::train_det_main(&a)?,
+        Command::Infer(a) => hyperdet_train::infer::infer_main(&a)?,
         Command::Detect(a) => hyperdet_train::det::detect_cmd(&a)?,
         Command::Bench(BenchCommand::Det(a)) => hyperdet_train::det::bench_det_main(&a)?,
         Command::Bench(BenchCommand::Gen(a)) => hyperdet_train::generator::bench_gen_main(&a)?,

@@ -73,6 +73,7 @@ fn quiet() -> GenTrainOptions {
 }
 
 fn hyperdet(args: &[&str]) -> std::process::Output {
+    eprintln!("$ hyperdet {}", args.join(" "));
     Command::new(env!("CARGO_BIN_EXE_hyperdet"))
         .args(args)
         .output()
@@ -525,4 +526,161 @@ fn distillation_resumes_bit_identically_and_samples_in_one_step() {
     std::fs::write(&dpath, dcfg("student3", "flow.toml")).unwrap();
     let m = fails(&hyperdet(&["distill", dpath.to_str().unwrap()]));
     assert!(m.contains("needs an EDM teacher"), "{m}");
+}
+
+/// `hyperdet infer` streams raw radar sweeps to boxes with the student: its boxes equal those
+/// of the batch path (`enhance` with the student, then `detect` on the cache), it reports every
+/// stage, and deleting every LiDAR file from the dataset changes nothing (no LiDAR is read).
+#[test]
+fn infer_streams_to_the_same_boxes_without_lidar() {
+    let (dir, root) = smoke_world();
+    let out = dir.path().join("runs");
+    let teacher = dir.path().join("teacher.toml");
+    // One keyframe per sampling batch, so the batch path evaluates the network on the same
+    // shapes as the stream.
+    let text = config_text(&root, &out, "teacher", "edm", 8)
+        .replace("[train]", "[sample]\nbatch_size = 1\n[train]");
+    std::fs::write(&teacher, text).unwrap();
+    ok(&hyperdet(&["train-gen", teacher.to_str().unwrap()]));
+    let student = dir.path().join("student.toml");
+    std::fs::write(
+        &student,
+        format!(
+            "name = \"student\"\nout_dir = {out:?}\nteacher = \"teacher.toml\"\n[consistency]\nsteps = 8\n[train]\nsteps = 4\nbatch_size = 2\nlr = 1e-3\n"
+        ),
+    )
+    .unwrap();
+    let s = student.to_str().unwrap();
+    ok(&hyperdet(&["distill", s]));
+    let enh = dir.path().join("student_cache");
+    let e = enh.to_str().unwrap();
+    for split in ["mini_train", "mini_val"] {
+        ok(&hyperdet(&["enhance", s, "--split", split, "--out", e]));
+    }
+    let det = dir.path().join("det.toml");
+    std::fs::write(
+        &det,
+        format!(
+            r#"
+name = "det"
+out_dir = {out:?}
+[data]
+root = {root:?}
+train_split = "mini_train"
+val_split = "mini_val"
+input = "hyper"
+enhanced = {enh:?}
+[model]
+arch = "voxelnext"
+backbone_channels = [16, 16, 32, 32, 32, 32]
+blocks_per_stage = 1
+head_channels = 32
+class_groups = [["car"], ["truck"], ["pedestrian"]]
+[model.grid]
+range = [-51.2, -51.2, -3.0, 51.2, 51.2, 5.0]
+voxel_size = [0.4, 0.4, 0.25]
+[train]
+epochs = 1
+batch_size = 1
+lr = 3e-3
+"#
+        ),
+    )
+    .unwrap();
+    let d = det.to_str().unwrap();
+    ok(&hyperdet(&["train-det", d, "--no-eval"]));
+    let ck = out.join("det/checkpoint.hdck");
+    let batch = dir.path().join("batch.json");
+    ok(&hyperdet(&[
+        "detect",
+        "--config",
+        d,
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--split",
+        "mini_val",
+        "--out",
+        batch.to_str().unwrap(),
+    ]));
+    let infer = |root: &Path, out_json: &Path| {
+        let o = hyperdet(&[
+            "infer",
+            "--detector",
+            d,
+            "--checkpoint",
+            ck.to_str().unwrap(),
+            "--generator",
+            s,
+            "--data",
+            root.to_str().unwrap(),
+            "--split",
+            "mini_val",
+            "--out",
+            out_json.to_str().unwrap(),
+            "--json",
+        ]);
+        ok(&o);
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    let streamed = dir.path().join("stream.json");
+    let report = infer(&root, &streamed);
+    assert_eq!(report["nfe"], 1, "{report}");
+    let stages: Vec<&str> = report["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(stages, hyperdet_train::infer::STAGES.to_vec());
+    let results = |p: &Path| -> serde_json::Value {
+        serde_json::from_slice::<serde_json::Value>(&std::fs::read(p).unwrap()).unwrap()["results"]
+            .clone()
+    };
+    // Same keyframes, same boxes (the detector's batch is 1 in both paths: batching the
+    // sparse network over keyframes changes float rounding).
+    let (a, b) = (results(&streamed), results(&batch));
+    let (a, b) = (a.as_object().unwrap(), b.as_object().unwrap());
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in a {
+        assert!(
+            v == &b[k],
+            "keyframe {k}: the stream's boxes differ from enhance + detect"
+        );
+    }
+    assert!(
+        results(&streamed)
+            .as_object()
+            .unwrap()
+            .values()
+            .any(|b| !b.as_array().unwrap().is_empty()),
+        "no boxes at all: the comparison proves nothing"
+    );
+    // Without any LiDAR file (a copy of the dataset, LiDAR folders removed): the same output.
+    let bare = dir.path().join("bare");
+    let copy = Command::new("cp")
+        .args(["-r", root.to_str().unwrap(), bare.to_str().unwrap()])
+        .status()
+        .unwrap();
+    assert!(copy.success());
+    let mut removed = 0;
+    for part in ["samples", "sweeps"] {
+        for e in std::fs::read_dir(bare.join(part)).unwrap() {
+            let p = e.unwrap().path();
+            if p.file_name()
+                .unwrap()
+                .to_str()
+                .unwrap()
+                .starts_with("LIDAR")
+            {
+                std::fs::remove_dir_all(&p).unwrap();
+                removed += 1;
+            }
+        }
+    }
+    assert!(removed >= 6, "removed {removed} LiDAR folders");
+    // The detector config's data.root is not read by infer (--data wins), so the dataset
+    // identity in the cache keys does not matter here: infer reads no cache.
+    let bare_json = dir.path().join("bare.json");
+    infer(&bare, &bare_json);
+    assert_eq!(results(&bare_json), results(&streamed));
 }

@@ -19,7 +19,7 @@ use hyperdet_gen::edm::Sampled;
 use hyperdet_gen::quality::{FrameQuality, QualitySummary, frame_quality, summarize};
 use hyperdet_gen::recovery::{Filling, RecoveryConfig, recover, recover_batch};
 use hyperdet_gen::unet::ViewNets;
-use hyperdet_gen::views::condition_batch;
+use hyperdet_gen::views::{ViewBatch, condition_batch};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -217,18 +217,30 @@ impl Generator {
     /// Predicted views `[3k, 1, R, R]` of `frames` (their measured points condition) and the
     /// number of network evaluations per view.
     pub fn predict(&self, frames: &[&GenFrame], device: &Device) -> Result<(Vec<f32>, usize)> {
-        let cfg = &self.cfg;
         let clouds: Vec<&HyperCloud> = frames.iter().map(|f| &f.cloud).collect();
-        let cond = condition_batch(&clouds, &cfg.views)?;
+        let cond = condition_batch(&clouds, &self.cfg.views)?;
+        let tokens: Vec<&str> = frames.iter().map(|f| f.token.as_str()).collect();
+        self.predict_from(cond, &tokens, device)
+    }
+
+    /// [`Generator::predict`] from condition views already built (one token per keyframe,
+    /// for its noise).
+    pub fn predict_from(
+        &self,
+        cond: ViewBatch,
+        tokens: &[&str],
+        device: &Device,
+    ) -> Result<(Vec<f32>, usize)> {
+        let cfg = &self.cfg;
         let pixels = cfg.views.pixels();
         let draws = match &self.sampler {
             Sampler::Teacher => 1,
             Sampler::Student { taus, .. } => 1 + taus.len(),
         };
         // Per keyframe: `draws` blocks of three views of unit noise.
-        let per: Vec<Vec<f32>> = frames
+        let per: Vec<Vec<f32>> = tokens
             .iter()
-            .map(|f| keyframe_noise(&f.token, cfg.sample.seed, draws * pixels))
+            .map(|t| keyframe_noise(t, cfg.sample.seed, draws * pixels))
             .collect();
         let block = 3 * pixels;
         let noise_of = |d: usize| -> Vec<f32> {

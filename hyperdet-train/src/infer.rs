@@ -1,0 +1,352 @@
+//! `hyperdet infer`: the deployed radar-only pipeline (paper Sec. 4.5), from raw radar sweeps
+//! to boxes, keyframe by keyframe in time order, with per-stage latency.
+//!
+//! Stages per keyframe: read (the radar sweeps of the window ending at the keyframe, and the
+//! ego motion: nothing later, no LiDAR), accumulate, validate, compensate (the refinement of
+//! the generator's `data.refine`), views, generator (a one-step student or a trained model's
+//! sampler), recovery, voxelize, detector, decode (+ NMS). Reading and refinement of keyframe
+//! k + 1 run on a second thread while keyframe k is in the networks (a queue of one), which is
+//! what lowers the latency per keyframe on two cores; the end-to-end latency of a keyframe is
+//! from the start of its read to its boxes.
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::tensor::Device;
+use hyperdet_data::Dataset;
+use hyperdet_data::cloud::HyperCloud;
+use hyperdet_data::geometry::Pose;
+use hyperdet_data::refine::refine;
+use hyperdet_det::eval::{EvalBox, Meta, Submission, evaluate_truckscenes};
+use hyperdet_det::model::decode;
+use hyperdet_det::sample::{DetSample, PointFeatures};
+use hyperdet_gen::recovery::recover;
+use hyperdet_gen::views::condition_batch;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use crate::det::config::ExperimentConfig;
+use crate::det::train::{MODEL_GROUP, init_model, to_eval_box};
+use crate::generator::Generator;
+use crate::run::checkpoint::Checkpoint;
+
+#[derive(clap::Args)]
+pub struct InferArgs {
+    /// The detector's experiment config (its model and evaluation protocol).
+    #[arg(long)]
+    pub detector: PathBuf,
+    /// The detector's checkpoint.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The generator: a distillation config (its one-step student) or a train-gen config (its
+    /// sampler). Without it the detector sees the refined cloud.
+    #[arg(long)]
+    pub generator: Option<PathBuf>,
+    /// Dataset root (default: the detector config's `data.root`).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Override the generator runs' `out_dir`.
+    #[arg(long)]
+    pub out_dir: Option<PathBuf>,
+    #[arg(long, default_value = "val")]
+    pub split: String,
+    /// At most this many keyframes (the first ones in time order).
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// Submission JSON to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also evaluate the submission (the split must be annotated).
+    #[arg(long)]
+    pub eval: bool,
+    /// Print the latency report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The stages, in order.
+pub const STAGES: [&str; 10] = [
+    "read",
+    "accumulate",
+    "validate",
+    "compensate",
+    "views",
+    "generator",
+    "recovery",
+    "voxelize",
+    "detector",
+    "decode",
+];
+
+/// Median and 95th percentile of one stage, ms.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageLatency {
+    pub stage: String,
+    pub median_ms: f64,
+    pub p95_ms: f64,
+}
+
+/// What `infer` measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct InferReport {
+    pub keyframes: usize,
+    pub threads: usize,
+    pub generator: Option<String>,
+    pub nfe: Option<usize>,
+    pub resolution: Option<usize>,
+    pub stages: Vec<StageLatency>,
+    /// Sum of the stage medians (the latency of one keyframe with nothing overlapped).
+    pub sum_of_stages_ms: f64,
+    /// From the start of a keyframe's read to its boxes (overlap included), median and p95.
+    pub end_to_end_median_ms: f64,
+    pub end_to_end_p95_ms: f64,
+    /// Wall time over keyframes (1000 / throughput).
+    pub wall_ms_per_keyframe: f64,
+    pub mean_points: f64,
+}
+
+fn quantile(v: &[f64], q: f64) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((v.len() - 1) as f64 * q).round() as usize;
+    v[i]
+}
+
+/// A keyframe after the first thread: its refined cloud, pose and stage times.
+struct Refined {
+    token: String,
+    cloud: HyperCloud,
+    pose: Pose,
+    start: Instant,
+    ms: [f64; 4],
+}
+
+pub fn infer_main(a: &InferArgs) -> Result<()> {
+    let (sub, report) = infer(a)?;
+    sub.write(&a.out)?;
+    eprintln!("wrote {}", a.out.display());
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", render(&report));
+    }
+    if a.eval {
+        let det = ExperimentConfig::load(&a.detector)?;
+        let root = a.data.clone().unwrap_or(det.data.root.clone());
+        let ds = Dataset::open(&root)?;
+        let s = evaluate_truckscenes(&ds, &a.split, &sub, &det.eval.protocol.config())?;
+        print!("{}", s.render());
+    }
+    Ok(())
+}
+
+/// Runs the pipeline; the submission and the latency report.
+pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
+    let det = ExperimentConfig::load(&a.detector)?;
+    let root = a.data.clone().unwrap_or(det.data.root.clone());
+    let device = Device::flex();
+    // The generator is loaded as it was trained (its config's data), then pointed at the
+    // dataset inferred on.
+    let generator = match &a.generator {
+        Some(g) => {
+            let mut g = Generator::load(g, None, None, a.out_dir.as_deref(), &device)?;
+            g.cfg.data.root = root.clone();
+            Some(g)
+        }
+        None => None,
+    };
+    let rc = match &generator {
+        Some(g) => {
+            if g.cfg.data.refine != det.data.refine {
+                bail!(
+                    "the generator {} refines with other parameters than the detector {} (data.refine differs): the detector was trained on another input",
+                    g.name,
+                    det.name
+                );
+            }
+            g.cfg.data.refine.clone()
+        }
+        None => crate::det::data::refine_config(&det.data),
+    };
+    let ds = Dataset::open(&root).with_context(|| format!("opening dataset {}", root.display()))?;
+    let ck = Checkpoint::read(&a.checkpoint)?;
+    let model = ck
+        .load_module(MODEL_GROUP, init_model(&det, &device)?)?
+        .valid();
+    let mut tokens: Vec<String> = ds
+        .split_keyframes(&a.split)?
+        .into_iter()
+        .map(str::to_string)
+        .collect();
+    if let Some(n) = a.max_frames {
+        tokens.truncate(n);
+    }
+    if tokens.is_empty() {
+        bail!("split {:?} of {} has no keyframes", a.split, root.display());
+    }
+    // Radar only: the frame options never load the LiDAR.
+    let opts = rc.frame_options(false);
+    let n = tokens.len();
+    let mut stage_ms: Vec<Vec<f64>> = vec![Vec::with_capacity(n); STAGES.len()];
+    let mut e2e = Vec::with_capacity(n);
+    let mut points = 0usize;
+    let mut sub = Submission::new(Meta::radar_only());
+    let t_all = Instant::now();
+    std::thread::scope(|scope| -> Result<()> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Refined>>(1);
+        let ds = &ds;
+        let tokens = &tokens;
+        let opts = &opts;
+        let rc = &rc;
+        scope.spawn(move || {
+            for tok in tokens {
+                let start = Instant::now();
+                let r = ds
+                    .frame(tok, opts)
+                    .with_context(|| format!("keyframe {tok}"))
+                    .map(|frame| {
+                        let read = start.elapsed().as_secs_f64() * 1e3;
+                        let r = refine(&frame, rc);
+                        Refined {
+                            token: tok.clone(),
+                            cloud: r.cloud,
+                            pose: frame.global_from_ego,
+                            start,
+                            ms: [
+                                read,
+                                r.times.accumulate_ms,
+                                r.times.validate_ms,
+                                r.times.compensate_ms,
+                            ],
+                        }
+                    });
+                let failed = r.is_err();
+                if tx.send(r).is_err() || failed {
+                    return;
+                }
+            }
+        });
+        for _ in 0..n {
+            let r = rx
+                .recv()
+                .map_err(|_| anyhow::anyhow!("the reading thread stopped"))??;
+            for (i, v) in r.ms.iter().enumerate() {
+                stage_ms[i].push(*v);
+            }
+            let mut t = Instant::now();
+            let mut lap = |k: usize, t: &mut Instant| {
+                let now = Instant::now();
+                stage_ms[k].push((now - *t).as_secs_f64() * 1e3);
+                *t = now;
+            };
+            let cloud = match &generator {
+                Some(g) => {
+                    let cond = condition_batch(&[&r.cloud], &g.cfg.views)?;
+                    lap(4, &mut t);
+                    let (pred, _) = g.predict_from(cond, &[r.token.as_str()], &device)?;
+                    lap(5, &mut t);
+                    let rec = recover(&pred, &r.cloud, &g.cfg.views, &g.cfg.recovery)?;
+                    lap(6, &mut t);
+                    rec.cloud
+                }
+                None => r.cloud,
+            };
+            points += cloud.len();
+            let sample = DetSample {
+                sample_token: r.token.clone(),
+                cloud,
+                boxes: Vec::new(),
+            };
+            let feats: Vec<PointFeatures> = sample.point_features();
+            let voxels = model.voxelize(&[&feats])?;
+            lap(7, &mut t);
+            let boxes: Vec<EvalBox> = if voxels.is_empty() {
+                lap(8, &mut t);
+                lap(9, &mut t);
+                Vec::new()
+            } else {
+                let o = model.forward(&voxels, &device)?;
+                // The outputs are lazy until read: decode forces the network; the split
+                // between the two is where the first tensor is read.
+                lap(8, &mut t);
+                let d = decode::decode(&model.config, &o)?;
+                lap(9, &mut t);
+                d.into_iter()
+                    .next()
+                    .unwrap_or_default()
+                    .iter()
+                    .map(|x| to_eval_box(&r.token, x, &r.pose))
+                    .collect()
+            };
+            sub.results.add_boxes(&r.token, boxes);
+            e2e.push(r.start.elapsed().as_secs_f64() * 1e3);
+        }
+        Ok(())
+    })?;
+    let wall = t_all.elapsed().as_secs_f64() * 1e3;
+    let stages: Vec<StageLatency> = STAGES
+        .iter()
+        .zip(&stage_ms)
+        .filter(|(_, v)| !v.is_empty())
+        .map(|(s, v)| StageLatency {
+            stage: s.to_string(),
+            median_ms: quantile(v, 0.5),
+            p95_ms: quantile(v, 0.95),
+        })
+        .collect();
+    let report = InferReport {
+        keyframes: n,
+        threads: rayon::current_num_threads(),
+        generator: generator
+            .as_ref()
+            .map(|g| format!("{} ({})", g.name, g.model())),
+        nfe: generator.as_ref().map(Generator::nfe),
+        resolution: generator.as_ref().map(|g| g.cfg.views.resolution),
+        sum_of_stages_ms: stages.iter().map(|s| s.median_ms).sum(),
+        stages,
+        end_to_end_median_ms: quantile(&e2e, 0.5),
+        end_to_end_p95_ms: quantile(&e2e, 0.95),
+        wall_ms_per_keyframe: wall / n as f64,
+        mean_points: points as f64 / n as f64,
+    };
+    Ok((sub, report))
+}
+
+/// The paper's deployed pipeline on an RTX 4090 (Sec. 4.5), ms.
+pub const PAPER_MS: [(&str, f64); 4] = [
+    ("refinement", 42.0),
+    ("one-step student", 69.0),
+    ("VoxelNeXt", 43.0),
+    ("total", 154.0),
+];
+
+pub fn render(r: &InferReport) -> String {
+    let mut s = format!(
+        "{} keyframes, {} threads, generator {} (NFE {}, {} px), {:.0} points per keyframe\n| stage | median ms | p95 ms |\n|---|---|---|\n",
+        r.keyframes,
+        r.threads,
+        r.generator.as_deref().unwrap_or("none (refined input)"),
+        r.nfe.map_or("-".into(), |x| x.to_string()),
+        r.resolution.map_or("-".into(), |x| x.to_string()),
+        r.mean_points
+    );
+    for st in &r.stages {
+        s.push_str(&format!(
+            "| {} | {:.1} | {:.1} |\n",
+            st.stage, st.median_ms, st.p95_ms
+        ));
+    }
+    s.push_str(&format!(
+        "| sum of stage medians | {:.1} | |\n| end to end per keyframe (overlapped) | {:.1} | {:.1} |\n| wall per keyframe (1 / throughput) | {:.1} | |\n",
+        r.sum_of_stages_ms, r.end_to_end_median_ms, r.end_to_end_p95_ms, r.wall_ms_per_keyframe
+    ));
+    s.push_str("paper (RTX 4090):");
+    for (k, v) in PAPER_MS {
+        s.push_str(&format!(" {k} {v:.0} ms;"));
+    }
+    s.push('\n');
+    s
+}
