@@ -636,8 +636,8 @@ lr = 3e-3
         serde_json::from_slice::<serde_json::Value>(&std::fs::read(p).unwrap()).unwrap()["results"]
             .clone()
     };
-    // Same keyframes, same boxes (the detector's batch is 1 in both paths: batching the
-    // sparse network over keyframes changes float rounding).
+    // Same keyframes, same boxes (the detector's batch is 1 in both paths: batching keyframes
+    // changes the scores' float rounding, ~1e-8).
     let (a, b) = (results(&streamed), results(&batch));
     let (a, b) = (a.as_object().unwrap(), b.as_object().unwrap());
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
