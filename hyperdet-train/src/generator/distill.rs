@@ -59,18 +59,12 @@ impl Default for ConsistencySection {
 }
 
 /// How the student samples.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StudentSample {
     /// Intermediate sigmas of multi-step consistency sampling (decreasing, inside
     /// (sigma_min, sigma_max)); empty: one step (NFE 1).
     pub taus: Vec<f64>,
-}
-
-impl Default for StudentSample {
-    fn default() -> Self {
-        Self { taus: Vec::new() }
-    }
 }
 
 /// A distillation experiment.

@@ -309,6 +309,10 @@ pub struct GenBench {
     pub train_step_ms: Option<f64>,
     /// Median ms per keyframe of the full sampler.
     pub sample_ms_per_keyframe: Option<f64>,
+    /// A one-step student of this network per keyframe (one evaluation of the batch / k),
+    /// and the ratio of the full sampler to it (same run).
+    pub one_step_ms_per_keyframe: f64,
+    pub sampler_over_one_step: Option<f64>,
     /// Peak resident memory of the process (VmHWM), MiB.
     pub peak_rss_mib: Option<f64>,
 }
@@ -423,6 +427,8 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         eval_ms,
         train_step_ms,
         sample_ms_per_keyframe,
+        one_step_ms_per_keyframe: eval_ms / k as f64,
+        sampler_over_one_step: sample_ms_per_keyframe.map(|s| s / (eval_ms / k as f64)),
         peak_rss_mib: peak_rss_mib(),
     };
     if a.json {
@@ -447,6 +453,13 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
             o(b.sample_ms_per_keyframe),
             b.gflops_per_keyframe_sample,
             o(b.peak_rss_mib)
+        );
+        println!(
+            "  one-step student {:.0} ms per keyframe ({:.1} GFLOPs); sampler / one step = {}",
+            b.one_step_ms_per_keyframe,
+            b.gflops_per_eval * 3.0,
+            b.sampler_over_one_step
+                .map_or("-".into(), |r| format!("{r:.1}x"))
         );
     }
     Ok(())
