@@ -1,6 +1,8 @@
-//! Statistics of any TruckScenes-format dataset, real or synthetic: the "Realism targets" of
-//! SYNTH.md, with the real TruckScenes v1.2-mini figures of FORMATS.md section 1 alongside
-//! ([`REFERENCE`]).
+//! Statistics of any dataset the project reads (TruckScenes or OmniHD-Scenes format), real or
+//! synthetic: the "Realism targets" of SYNTH.md, with the real TruckScenes v1.2-mini figures of
+//! FORMATS.md section 1 alongside ([`REFERENCE`]; on an OmniHD-Scenes root the real column is
+//! left empty: no figures of the real OmniHD data are published). Point files are read through
+//! the dataset (PCD or OmniHD `.bin`), classes are the dataset's own.
 //!
 //! Definitions (all computed from the point files, not from the annotation tables):
 //! - *returns per sensor per sweep*: over every radar `sample_data` (keyframes and sweeps);
@@ -13,7 +15,8 @@
 //! - *returns per box*: points of the six radar keyframe readings inside the box, summed over
 //!   radars (the definition of `num_radar_pts`), i.e. one sweep per radar at the keyframe.
 //! - *box range band*: BEV distance of the box centre from the ego pose of the reference
-//!   channel's (`LIDAR_LEFT`) keyframe, as the evaluation measures it; bands 0-50, 50-100,
+//!   channel's keyframe (`LIDAR_LEFT`; `lidar_top_compensation` on an OmniHD-Scenes root), as
+//!   the evaluation measures it; bands 0-50, 50-100,
 //!   100-150 m. Medians per class take the boxes within 50 m, boxes without returns included
 //!   (numpy's median: the mean of the two middle values for an even count).
 
@@ -22,8 +25,7 @@ use crate::dataset::Dataset;
 use crate::error::DatasetError;
 use crate::geometry::{Box3, pose_from, quat_wxyz, yaw_of};
 use crate::pcd::{LidarCloud, NonFinite, RadarCloud};
-use crate::truckscenes::categories::category_to_detection_name;
-use crate::truckscenes::{REFERENCE_CHANNEL, SampleData, TruckScenesDb};
+use crate::truckscenes::{SampleData, TruckScenesDb};
 use nalgebra::Point3;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -34,6 +36,8 @@ use std::path::PathBuf;
 pub const RANGE_BIN_M: f64 = 5.0;
 /// Classes whose median returns per box are reported.
 pub const MEDIAN_CLASSES: [&str; 6] = ["car", "truck", "trailer", "bus", "pedestrian", "bicycle"];
+/// The same on an OmniHD-Scenes root (its four classes).
+pub const MEDIAN_CLASSES_OMNIHD: [&str; 4] = ["car", "large_vehicle", "rider", "pedestrian"];
 
 /// What to compute over.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -69,6 +73,8 @@ pub struct ClassReturns {
 pub struct DatasetStats {
     pub root: String,
     pub version: String,
+    /// `truckscenes` or `omnihd`.
+    pub format: String,
     pub scenes: usize,
     pub keyframes: usize,
     pub radar_channels: usize,
@@ -165,7 +171,7 @@ impl DatasetStats {
                 Row {
                     key: key.to_string(),
                     value,
-                    real: Some(real),
+                    real: (self.format != "omnihd").then_some(real),
                 }
             })
             .collect()
@@ -342,7 +348,17 @@ impl<'a> Scope<'a> {
     }
 
     fn read_radar(&self, i: usize) -> Result<RadarCloud, DatasetError> {
-        Ok(RadarCloud::read(&self.existing_path(i)?, NonFinite::Drop)?.0)
+        Ok(self
+            .ds
+            .read_radar(i, &self.existing_path(i)?, NonFinite::Drop)?
+            .0)
+    }
+
+    fn read_lidar(&self, i: usize) -> Result<LidarCloud, DatasetError> {
+        Ok(self
+            .ds
+            .read_lidar(i, &self.existing_path(i)?, NonFinite::Drop)?
+            .0)
     }
 }
 
@@ -471,7 +487,7 @@ fn keyframe(scope: &Scope, rows: &[usize], ann_rows: &[usize]) -> Result<KeyAcc,
             .calibrated_sensor(&sd.calibrated_sensor_token)
             .expect("checked reference");
         let g = pose_from(pose.translation, pose.rotation) * pose_from(cs.translation, cs.rotation);
-        if channel == REFERENCE_CHANNEL {
+        if channel == scope.ds.reference_lidar_channel() {
             ref_xy = Some([pose.translation[0], pose.translation[1]]);
         }
         let to_global = |p: &[f32; 3]| {
@@ -489,7 +505,7 @@ fn keyframe(scope: &Scope, rows: &[usize], ann_rows: &[usize]) -> Result<KeyAcc,
                 acc.radar_inside += inside as u64;
             }
             "lidar" => {
-                let c = LidarCloud::read(&scope.existing_path(r)?, NonFinite::Drop)?.0;
+                let c = scope.read_lidar(r)?;
                 let (_, inside) = index.count(c.xyz.iter().map(to_global));
                 acc.lidar_total += c.len() as u64;
                 acc.lidar_inside += inside as u64;
@@ -518,7 +534,7 @@ fn keyframe(scope: &Scope, rows: &[usize], ann_rows: &[usize]) -> Result<KeyAcc,
         let dist = (r.translation[0] - origin[0]).hypot(r.translation[1] - origin[1]);
         acc.per_box.push((
             dist,
-            category_to_detection_name(cat),
+            scope.ds.category_class(cat),
             radar_per_box[k],
             cat == "vehicle.ego_trailer",
         ));
@@ -561,13 +577,10 @@ fn band_shares(per_box: &[(f64, Option<&'static str>, usize, bool)]) -> BandShar
 /// and seen by the rear radars).
 fn returns_per_box_within_50m(
     per_box: &[(f64, Option<&'static str>, usize, bool)],
+    classes: &[&str],
 ) -> BTreeMap<String, ClassReturns> {
     let mut per_class: BTreeMap<String, ClassReturns> = BTreeMap::new();
-    for c in MEDIAN_CLASSES
-        .iter()
-        .copied()
-        .chain(["trailer (ego)", "trailer (others)"])
-    {
+    for &c in classes {
         let mut v: Vec<usize> = per_box
             .iter()
             .filter(|(d, cl, _, ego)| {
@@ -664,9 +677,20 @@ pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, Datase
 
     let n_key = samples.len();
     let per_sensor = ratio(radar_returns, radar_sweeps as u64);
+    let omnihd = ds.format() == crate::dataset::DatasetFormat::OmniHd;
+    let classes: Vec<&str> = if omnihd {
+        MEDIAN_CLASSES_OMNIHD.to_vec()
+    } else {
+        MEDIAN_CLASSES
+            .iter()
+            .copied()
+            .chain(["trailer (ego)", "trailer (others)"])
+            .collect()
+    };
     Ok(DatasetStats {
         root: ds.root().display().to_string(),
         version: ds.version().to_string(),
+        format: if omnihd { "omnihd" } else { "truckscenes" }.into(),
         scenes: scene_rows.len(),
         keyframes: n_key,
         radar_channels: radar_channels.len(),
@@ -691,7 +715,7 @@ pub fn compute(ds: &Dataset, opts: &StatsOptions) -> Result<DatasetStats, Datase
         lidar_share_under_50m: ratio(k.lidar_under_50, k.lidar_total),
         boxes_per_keyframe: ratio(k.boxes as u64, n_key as u64),
         boxes_with_radar_return: band_shares(&k.per_box),
-        returns_per_box_within_50m: returns_per_box_within_50m(&k.per_box),
+        returns_per_box_within_50m: returns_per_box_within_50m(&k.per_box, &classes),
     })
 }
 

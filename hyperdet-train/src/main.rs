@@ -34,7 +34,7 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Write the synthetic world (TruckScenes format): `--preset smoke|mini|FILE.toml --out DIR`.
+    /// Write the synthetic world: `--preset smoke|mini|FILE.toml --out DIR [--format omnihd]`.
     Synth(hyperdet_train::synth_cmd::SynthArgs),
     /// Realism statistics of a TruckScenes-format dataset beside the real-data figures.
     Stats(hyperdet_train::stats_cmd::StatsArgs),

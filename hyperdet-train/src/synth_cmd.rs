@@ -1,11 +1,13 @@
-//! `hyperdet synth`: writes the synthetic world in the TruckScenes format.
+//! `hyperdet synth`: writes the synthetic world in the TruckScenes format, or with
+//! `--format omnihd` in the OmniHD-Scenes layout with that dataset's rig (passenger car, six
+//! radars, one top LiDAR; `Preset::for_format`, docs/omnihd.md).
 //!
 //! `--preset` is `smoke`, `mini` or a TOML file: a custom preset names only the keys it changes
 //! and starts from `mini` (unknown keys are errors; values are validated with messages that
 //! name the key). `--seed`, `--scenes` and `--keyframes` override the preset.
 
 use anyhow::{Context, Result, bail};
-use hyperdet_data::synth::{self, OutputPolicy, Preset, Summary};
+use hyperdet_data::synth::{self, OutputFormat, OutputPolicy, Preset, Summary};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `hyperdet synth`.
@@ -14,6 +16,10 @@ pub struct SynthArgs {
     /// `smoke`, `mini`, or a TOML file with the keys to change (starting from `mini`).
     #[arg(long, default_value = "smoke")]
     pub preset: String,
+    /// On-disk format: `truckscenes` (default) or `omnihd` (also puts OmniHD-Scenes' rig on
+    /// the ego). Default: the preset's own `format` key.
+    #[arg(long, value_parser = parse_format)]
+    pub format: Option<OutputFormat>,
     /// Output dataset root (must not exist or be empty, unless --force).
     #[arg(long, required_unless_present = "print_preset")]
     pub out: Option<PathBuf>,
@@ -39,8 +45,11 @@ pub struct SynthArgs {
 
 /// `hyperdet synth`.
 pub fn main(a: &SynthArgs) -> Result<()> {
+    let preset = load_preset(&a.preset)?;
+    let format = a.format.unwrap_or(preset.format);
+    let preset = preset.for_format(format);
     let preset = resolve(
-        load_preset(&a.preset)?,
+        preset,
         &Overrides {
             seed: a.seed,
             scenes: a.scenes,
@@ -58,6 +67,10 @@ pub fn main(a: &SynthArgs) -> Result<()> {
     let summary = run(&preset, out, a.force, a.quiet)?;
     print!("{}", render(&summary, start.elapsed().as_secs_f64()));
     Ok(())
+}
+
+fn parse_format(s: &str) -> std::result::Result<OutputFormat, String> {
+    s.parse()
 }
 
 /// Command-line overrides of a preset.

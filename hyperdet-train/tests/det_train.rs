@@ -385,6 +385,9 @@ fn bad_experiment_configs_are_errors() {
     )
     .unwrap();
     assert!(ExperimentConfig::from_toml(&base, "smoke").is_ok());
+    // train-det evaluates under the OmniHD protocol too (ego-frame boxes).
+    let omnihd = base.replace("protocol = \"truckscenes-50m\"", "protocol = \"omnihd\"");
+    assert!(ExperimentConfig::from_toml(&omnihd, "omnihd").is_ok());
     for (bad, needle) in [
         (base.replace("epochs = 20", "epochs = 0"), "epochs"),
         (
@@ -406,10 +409,6 @@ fn bad_experiment_configs_are_errors() {
         (
             base.replace("protocol = \"truckscenes-50m\"", "protocol = \"kitti\""),
             "protocol = \"kitti\"",
-        ),
-        (
-            base.replace("protocol = \"truckscenes-50m\"", "protocol = \"omnihd\""),
-            "eval.protocol",
         ),
     ] {
         let e = format!("{:#}", ExperimentConfig::from_toml(&bad, "x").unwrap_err());

@@ -193,3 +193,119 @@ fn hand_computed_case() {
     );
     assert!(near(&v["label_tp_errors"]["car"]["trans_err"], 0.0));
 }
+
+/// The synthetic OmniHD-Scenes world end to end through the CLI: `synth --format omnihd` ->
+/// `info` (format omnihd, its four classes) -> `stats` -> `refine` -> `quality` -> a few
+/// `train-det` steps on the refine cache -> `detect` -> `eval --protocol omnihd` (finite mAP
+/// and ODS; ODS = (4 mAP + sum of the four TP scores) / 8 checked from the printed parts).
+#[test]
+fn synthetic_omnihd_world_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("omnihd_smoke");
+    let run = |args: &[&str]| -> Output {
+        let o = hyperdet().args(args).output().unwrap();
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        o
+    };
+    let r = root.to_str().unwrap();
+    run(&["synth", "--preset", "smoke", "--format", "omnihd", "--out", r, "--quiet"]);
+
+    let v: Value = serde_json::from_slice(&run(&["info", "--json", r]).stdout).unwrap();
+    assert_eq!(v["format"], "omnihd");
+    assert_eq!(v["version"], "v1.0-trainval");
+    assert_eq!((v["scenes"].as_u64(), v["keyframes"].as_u64()), (Some(2), Some(12)));
+    let classes: Vec<&str> = v["annotations_per_class"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    assert_eq!(classes, ["car", "large_vehicle", "pedestrian", "rider"]);
+    assert!(v["annotations_per_class"]["car"].as_u64().unwrap() > 0);
+    assert_eq!(v["sensors"].as_array().unwrap().len(), 7);
+    assert_eq!((v["splits"]["train"].as_u64(), v["splits"]["val"].as_u64()), (Some(1), Some(1)));
+
+    // stats reads the .bin files and measures box distances from lidar_top_compensation.
+    let s: Value = serde_json::from_slice(&run(&["stats", r, "--json"]).stdout).unwrap();
+    let s = &s["stats"];
+    assert_eq!(s["format"], "omnihd");
+    assert_eq!(s["radar_channels"], 6);
+    assert!(s["returns_per_sensor_per_sweep"].as_f64().unwrap() > 10.0);
+    assert!(s["lidar_points_per_keyframe"].as_f64().unwrap() > 1000.0);
+    assert!(s["boxes_with_radar_return"]["r0_50"].as_f64().unwrap() > 0.0);
+
+    let cache = dir.path().join("cache");
+    let o = run(&["refine", r, "--out", cache.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("12 written"));
+    let q: Value = serde_json::from_slice(&run(&["quality", r, "--json"]).stdout).unwrap();
+    for stage in ["accumulated", "validated", "compensated"] {
+        assert!(q[stage]["returns"].as_u64().unwrap() > 0, "{q}");
+    }
+    assert!(q["keyframes"].as_u64().unwrap() > 0);
+
+    // A few training steps of the smoke config on the refine cache.
+    let cfg_text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/omnihd_smoke.toml"),
+    )
+    .unwrap()
+    .replace("epochs = 20", "epochs = 1")
+    .replace(
+        "input = \"refined\"",
+        &format!("input = \"refined\"\ncache = {:?}", cache.to_str().unwrap()),
+    );
+    let cfg = dir.path().join("omnihd_smoke.toml");
+    std::fs::write(&cfg, cfg_text).unwrap();
+    let (c, runs) = (cfg.to_str().unwrap(), dir.path().join("runs"));
+    let o = run(&[
+        "train-det",
+        c,
+        "--data",
+        r,
+        "--out-dir",
+        runs.to_str().unwrap(),
+        "--no-eval",
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("omnihd_smoke: 3 steps"), "{}", String::from_utf8_lossy(&o.stderr));
+    let ck = runs.join("omnihd_smoke/checkpoint.hdck");
+    let preds = dir.path().join("preds.json");
+    run(&[
+        "detect",
+        "--config",
+        c,
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--data",
+        r,
+        "--split",
+        "val",
+        "--out",
+        preds.to_str().unwrap(),
+    ]);
+    // Ego-frame predictions for every val keyframe, without attributes.
+    let p: Value = serde_json::from_slice(&std::fs::read(&preds).unwrap()).unwrap();
+    assert_eq!(p["results"].as_object().unwrap().len(), 6);
+
+    let o = hyperdet()
+        .arg("eval")
+        .args(["--data", r, "--split", "val", "--protocol", "omnihd", "--json"])
+        .arg("--results")
+        .arg(&preds)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let m = e["mean_ap"].as_f64().unwrap();
+    let ods = e["score"].as_f64().unwrap();
+    assert!(m.is_finite() && (0.0..=1.0).contains(&m), "{e}");
+    assert!(ods.is_finite() && (0.0..=1.0).contains(&ods), "{e}");
+    assert_eq!(e["score_name"], "ODS");
+    // The four TP metrics (translation, scale, orientation, velocity), no attribute.
+    let tp = e["tp_scores"].as_object().unwrap();
+    assert_eq!(tp.len(), 4, "{e}");
+    let tp_score: f64 = tp.values().map(|v| v.as_f64().unwrap()).sum();
+    assert!((ods - (4.0 * m + tp_score) / 8.0).abs() < 1e-9, "{e}");
+}

@@ -30,7 +30,7 @@ pub(super) struct OmniHdSide {
 }
 
 /// Points of one reading and what was dropped from it: (cloud, non-finite, invalid).
-pub(super) type Read<T> = (T, usize, usize);
+pub(crate) type Read<T> = (T, usize, usize);
 
 impl Dataset {
     /// Opens an OmniHD-Scenes root (`version`, or the auto-detected one when `None`).
@@ -112,8 +112,18 @@ impl Dataset {
         }
     }
 
+    /// The reference LiDAR channel of the dataset's own protocol: `LIDAR_LEFT` (TruckScenes),
+    /// `lidar_top_compensation` (OmniHD-Scenes).
+    pub fn reference_lidar_channel(&self) -> &'static str {
+        if self.omnihd.is_some() {
+            omnihd::LIDAR_CHANNEL
+        } else {
+            REFERENCE_CHANNEL
+        }
+    }
+
     /// Reads the radar file of `sample_data` row `row` (PCD or OmniHD `.bin`).
-    pub(super) fn read_radar(
+    pub(crate) fn read_radar(
         &self,
         row: usize,
         path: &Path,
@@ -130,7 +140,7 @@ impl Dataset {
     }
 
     /// Reads the LiDAR file of `sample_data` row `row` (PCD or OmniHD `.bin`).
-    pub(super) fn read_lidar(
+    pub(crate) fn read_lidar(
         &self,
         row: usize,
         path: &Path,

@@ -1,7 +1,8 @@
 //! The synthetic world: a small physical simulator written in exactly the TruckScenes on-disk
-//! format (SYNTH.md), so that the whole pipeline runs from a fresh checkout on a dataset that
-//! exists after one command, and the paper's phenomena appear for the same physical reasons as
-//! in the real data.
+//! format (SYNTH.md), or in the OmniHD-Scenes layout ([`omnihd_writer`], with that dataset's
+//! passenger-car rig: [`Preset::for_format`]), so that the whole pipeline runs from a fresh
+//! checkout on a dataset that exists after one command, and the paper's phenomena appear for the
+//! same physical reasons as in the real data.
 //!
 //! | phenomenon | where it comes from here |
 //! |---|---|
@@ -34,6 +35,7 @@ pub mod layout;
 pub mod lidar;
 pub mod materials;
 pub mod motion;
+pub mod omnihd_writer;
 pub mod preset;
 pub mod radar;
 pub mod raycast;
@@ -43,7 +45,7 @@ pub mod scene;
 pub mod traffic;
 pub mod world;
 
-pub use preset::{Preset, PresetError};
+pub use preset::{OutputFormat, Preset, PresetError};
 pub use world::World;
 
 use crate::dataset::splits::{SPLITS_FILE, Splits, write_splits};
@@ -259,18 +261,33 @@ fn write_all(
     world_of: &(dyn Fn(usize) -> World + Sync),
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Summary, SynthError> {
-    let cal = calibration::calibrations(preset);
-    for c in &cal {
-        for folder in ["samples", "sweeps"] {
-            let d = root.join(folder).join(&c.channel);
-            std::fs::create_dir_all(&d).map_err(|source| SynthError::Io { path: d, source })?;
+    let omnihd = preset.format == OutputFormat::Omnihd;
+    if !omnihd {
+        let cal = calibration::calibrations(preset);
+        for c in &cal {
+            for folder in ["samples", "sweeps"] {
+                let d = root.join(folder).join(&c.channel);
+                std::fs::create_dir_all(&d)
+                    .map_err(|source| SynthError::Io { path: d, source })?;
+            }
         }
     }
-    // Scenes in parallel; each writes its files as it goes and returns only its tables.
-    let scenes: Vec<scene::SceneOutput> = (0..preset.scenes)
+    // Scenes in parallel; each writes its files as it goes and returns only its tables (and,
+    // for OmniHD-Scenes, the same rows in that format: its IMU records need the world).
+    let scenes: Vec<(scene::SceneOutput, Option<crate::omnihd::OmniHdTables>)> = (0
+        ..preset.scenes)
         .into_par_iter()
-        .map(|i| scene::simulate(preset, i, &world_of(i), root, progress))
-        .collect::<Result<_, _>>()?;
+        .map(|i| {
+            let world = world_of(i);
+            let s = scene::simulate(preset, i, &world, root, progress)?;
+            let o = if omnihd {
+                Some(omnihd_writer::scene_tables(preset, i, &world, &s)?)
+            } else {
+                None
+            };
+            Ok((s, o))
+        })
+        .collect::<Result<_, SynthError>>()?;
 
     let mut t = static_tables(preset);
     let mut splits = Splits::new();
@@ -287,7 +304,11 @@ fn write_all(
         bytes: 0,
         areas: Vec::new(),
     };
-    for (i, s) in scenes.into_iter().enumerate() {
+    let mut oh = crate::omnihd::OmniHdTables::default();
+    for (i, (s, o)) in scenes.into_iter().enumerate() {
+        if let Some(o) = o {
+            omnihd_writer::extend(&mut oh, o);
+        }
         summary
             .areas
             .push(s.area.trim_start_matches("area.").to_string());
@@ -310,6 +331,25 @@ fn write_all(
     }
     splits.entry("train".into()).or_default();
     splits.entry("val".into()).or_default();
+    if omnihd {
+        // OmniHD-Scenes: the clip tokens in `scene_split.json`, train / val only (the paper's
+        // 70 / 30 convention is the preset's `val_fraction`).
+        let clips: std::collections::HashMap<String, String> = t
+            .scene
+            .iter()
+            .enumerate()
+            .map(|(i, sc)| (sc.name.clone(), omnihd_writer::clip_token(i)))
+            .collect();
+        oh.scene_split = splits
+            .iter()
+            .map(|(k, v)| (k.clone(), v.iter().map(|n| clips[n].clone()).collect()))
+            .collect();
+        summary.keyframes = oh.sample.len();
+        summary.sample_data = oh.sample_data.len();
+        summary.annotations = oh.annotations.iter().map(|a| a.annotations.len()).sum();
+        omnihd_writer::write_tables(root, &preset.version, &oh)?;
+        return Ok(summary);
+    }
     // The devkit evaluates `train` / `val` only on a `*-trainval` version and `mini_train` /
     // `mini_val` only on `*-mini`: a mini version also lists the same scenes under the mini
     // names, so the official rule accepts its evaluation.

@@ -42,6 +42,73 @@ pub struct Preset {
     pub ego: EgoConfig,
     pub radar: RadarConfig,
     pub lidar: LidarConfig,
+    /// The on-disk format the world is written in (the writer); [`Preset::for_format`] also
+    /// puts that dataset's sensor rig on the ego.
+    pub format: OutputFormat,
+    /// What only the OmniHD-Scenes writer uses (radar fields the TruckScenes format lacks).
+    pub omnihd: OmniHdConfig,
+}
+
+/// The on-disk format of the written world.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputFormat {
+    /// MAN TruckScenes (PCD point files, `v1.x-*` tables; FORMATS.md section 1).
+    #[default]
+    Truckscenes,
+    /// OmniHD-Scenes (`.bin` point files per clip, `v1.0-*` tables; docs/omnihd.md).
+    Omnihd,
+}
+
+impl OutputFormat {
+    /// Names accepted by [`std::str::FromStr`].
+    pub const NAMES: [&'static str; 2] = ["truckscenes", "omnihd"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            OutputFormat::Truckscenes => "truckscenes",
+            OutputFormat::Omnihd => "omnihd",
+        }
+    }
+}
+
+impl std::str::FromStr for OutputFormat {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "truckscenes" => Ok(OutputFormat::Truckscenes),
+            "omnihd" => Ok(OutputFormat::Omnihd),
+            _ => Err(format!(
+                "unknown format {s:?} (expected one of: {})",
+                OutputFormat::NAMES.join(", ")
+            )),
+        }
+    }
+}
+
+/// The OmniHD radar record's fields that the TruckScenes format has no slot for
+/// (`synth/omnihd_writer.rs`, docs/omnihd.md "Synthetic OmniHD world").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OmniHdConfig {
+    /// Share of the written radar points marked `valid_flag = 0`, each point independently.
+    pub invalid_fraction: f64,
+    /// Receiver noise floor, dB: `power = SNR_measured + noise_floor_db`, where
+    /// `SNR_measured` is the radar equation on the written (measured) RCS, range and azimuth.
+    pub noise_floor_db: f64,
+    /// `motion_state = 1` when the Doppler differs from the static-world expectation
+    /// `-u . v_sensor` by more than this, m/s.
+    pub motion_threshold_mps: f64,
+}
+
+impl Default for OmniHdConfig {
+    fn default() -> Self {
+        Self {
+            invalid_fraction: 0.03,
+            noise_floor_db: 40.0,
+            motion_threshold_mps: 0.5,
+        }
+    }
 }
 
 /// Road layouts, structures and traffic.
@@ -90,6 +157,9 @@ pub struct EgoConfig {
     pub speed_variation_mps: f64,
     /// Whether the tractor pulls a trailer (annotated as `vehicle.ego_trailer`).
     pub trailer: bool,
+    /// Length of the ego rig, metres: traffic keeps this much of the ego's lane clear (20 for
+    /// the tractor and trailer, 4.9 for OmniHD's passenger car).
+    pub length_m: f64,
 }
 
 /// Where a sensor sits on the tractor: ego body frame (x forward, y left, z up; origin at the
@@ -253,6 +323,7 @@ impl Default for EgoConfig {
             speed_scale: 1.0,
             speed_variation_mps: 1.5,
             trailer: true,
+            length_m: 20.0,
         }
     }
 }
@@ -318,6 +389,50 @@ pub fn default_lidars(beams: usize, long_columns: usize, short_columns: usize) -
         short("LIDAR_TOP_RIGHT", 3.0, -1.2, 3.95, -90.0),
         short("LIDAR_REAR", 2.2, 0.0, 4.3, 180.0),
     ]
+}
+
+/// OmniHD-Scenes' six radar positions on a passenger car (ego origin under the rear axle; the
+/// body spans x in [-1.0, 3.9] m, y in [-0.93, 0.93] m), in the devkit's order. Our own
+/// numbers: the devkit publishes no calibration. All six at one rate, each a few milliseconds
+/// before the LiDAR (phases 93 .. 78 ms of a 100 ms cycle), so that every sync record holds one
+/// reading of each.
+pub fn omnihd_radars() -> Vec<RadarMount> {
+    let m = |channel: &str, x, y, yaw_deg, rear, phase_ms| RadarMount {
+        channel: channel.into(),
+        x,
+        y,
+        z: 0.55,
+        yaw_deg,
+        rear,
+        phase_ms,
+    };
+    vec![
+        m("radar_front", 3.85, 0.0, 0.0, false, 93.0),
+        m("radar_left_front", 3.55, 0.8, 45.0, false, 90.0),
+        m("radar_right_front", 3.55, -0.8, -45.0, false, 87.0),
+        m("radar_back", -0.95, 0.0, 180.0, true, 84.0),
+        m("radar_left_back", -0.7, 0.85, 135.0, true, 81.0),
+        m("radar_right_back", -0.7, -0.85, -135.0, true, 78.0),
+    ]
+}
+
+/// OmniHD-Scenes' top LiDAR (`lidar_top_compensation`), on the roof: 360 degrees, -25 .. +15
+/// degrees of elevation, `beams` x `columns` rays.
+pub fn omnihd_lidar(beams: usize, columns: usize) -> LidarMount {
+    LidarMount {
+        channel: crate::omnihd::LIDAR_CHANNEL.into(),
+        x: 1.3,
+        y: 0.0,
+        z: 1.9,
+        yaw_deg: 0.0,
+        beams,
+        columns,
+        elevation_min_deg: -25.0,
+        elevation_max_deg: 15.0,
+        azimuth_fov_deg: 360.0,
+        max_range_m: 200.0,
+        phase_ms: 0.0,
+    }
 }
 
 impl Default for RadarConfig {
@@ -388,6 +503,52 @@ impl Preset {
             ego: EgoConfig::default(),
             radar: RadarConfig::default(),
             lidar: LidarConfig::default(),
+            format: OutputFormat::Truckscenes,
+            omnihd: OmniHdConfig::default(),
+        }
+    }
+
+    /// This preset written in `format`, with that dataset's rig. TruckScenes: unchanged.
+    /// OmniHD-Scenes: a passenger car (no trailer, [`EgoConfig::length_m`] 4.9 m), the six
+    /// radars of [`omnihd_radars`] at the LiDAR's rate, one top LiDAR ([`omnihd_lidar`]) with
+    /// the beams and columns of this preset's first LiDAR, version `v1.0-trainval`, 30 % of the
+    /// scenes in `val` (the paper's 70/30 split). The world (areas, traffic, structures, radar
+    /// physics) is the same.
+    /// A preset that already carries an OmniHD rig (its radars all OmniHD channels, its one
+    /// LiDAR `lidar_top_compensation`) keeps it.
+    pub fn for_format(mut self, format: OutputFormat) -> Self {
+        let omnihd_rig = self
+            .radar
+            .sensors
+            .iter()
+            .all(|s| crate::omnihd::RADAR_CHANNELS.contains(&s.channel.as_str()))
+            && self.lidar.sensors.len() == 1
+            && self.lidar.sensors[0].channel == crate::omnihd::LIDAR_CHANNEL;
+        if format == OutputFormat::Omnihd && !omnihd_rig {
+            let (beams, columns) = self
+                .lidar
+                .sensors
+                .first()
+                .map_or((64, 1800), |m| (m.beams, m.columns));
+            self.name = format!("{}-omnihd", self.name);
+            self.version = "v1.0-trainval".into();
+            self.val_fraction = 0.3;
+            self.ego.trailer = false;
+            self.ego.length_m = 4.9;
+            self.radar.sensors = omnihd_radars();
+            self.radar.rate_hz = self.lidar.rate_hz;
+            self.lidar.sensors = vec![omnihd_lidar(beams, columns)];
+        }
+        self.format = format;
+        self
+    }
+
+    /// The LiDAR whose keyframe readings define the samples: `LIDAR_LEFT` (TruckScenes),
+    /// `lidar_top_compensation` (OmniHD-Scenes).
+    pub fn reference_channel(&self) -> &'static str {
+        match self.format {
+            OutputFormat::Truckscenes => crate::truckscenes::REFERENCE_CHANNEL,
+            OutputFormat::Omnihd => crate::omnihd::LIDAR_CHANNEL,
         }
     }
 
@@ -424,7 +585,56 @@ impl Preset {
         self.validate_run()?;
         self.validate_world()?;
         self.validate_radar()?;
-        self.validate_lidar()
+        self.validate_lidar()?;
+        self.validate_format()
+    }
+
+    /// What the output format can hold: OmniHD-Scenes has the six radar channels of
+    /// [`crate::omnihd::RADAR_CHANNELS`], one LiDAR (`lidar_top_compensation`, ego frame), and
+    /// one reading of each sensor per sync record (so the radars run at the LiDAR's rate).
+    fn validate_format(&self) -> Result<(), PresetError> {
+        if self.format != OutputFormat::Omnihd {
+            return Ok(());
+        }
+        for (i, s) in self.radar.sensors.iter().enumerate() {
+            if !crate::omnihd::RADAR_CHANNELS.contains(&s.channel.as_str()) {
+                return err(
+                    &format!("radar.sensors[{i}].channel"),
+                    format!(
+                        "{:?} is not an OmniHD radar channel ({})",
+                        s.channel,
+                        crate::omnihd::RADAR_CHANNELS.join(", ")
+                    ),
+                );
+            }
+        }
+        if self.lidar.sensors.len() != 1 {
+            return err(
+                "lidar.sensors",
+                format!(
+                    "the OmniHD format holds one LiDAR ({}), got {}",
+                    crate::omnihd::LIDAR_CHANNEL,
+                    self.lidar.sensors.len()
+                ),
+            );
+        }
+        if self.radar.rate_hz != self.lidar.rate_hz {
+            return err(
+                "radar.rate_hz",
+                format!(
+                    "must equal lidar.rate_hz ({}) in the OmniHD format (one reading of each \
+                     sensor per sync record), got {}",
+                    self.lidar.rate_hz, self.radar.rate_hz
+                ),
+            );
+        }
+        let o = &self.omnihd;
+        unit("omnihd.invalid_fraction", o.invalid_fraction)?;
+        if !o.noise_floor_db.is_finite() {
+            return err("omnihd.noise_floor_db", "must be finite".into());
+        }
+        nonneg("omnihd.motion_threshold_mps", o.motion_threshold_mps)?;
+        Ok(())
     }
 
     /// The dataset's extent: scenes, keyframes and their rate, version, split.
@@ -516,6 +726,12 @@ impl Preset {
             );
         }
         nonneg("ego.speed_variation_mps", self.ego.speed_variation_mps)?;
+        if !(self.ego.length_m.is_finite() && (1.0..=40.0).contains(&self.ego.length_m)) {
+            return err(
+                "ego.length_m",
+                format!("must lie in [1, 40] m, got {}", self.ego.length_m),
+            );
+        }
         if self.ego.speed_variation_mps > 10.0 {
             return err(
                 "ego.speed_variation_mps",
@@ -651,17 +867,13 @@ impl Preset {
             "lidar.sensors",
             l.sensors.iter().map(|s| s.channel.as_str()),
         )?;
-        if !l.sensors.is_empty()
-            && !l
-                .sensors
-                .iter()
-                .any(|s| s.channel == crate::truckscenes::REFERENCE_CHANNEL)
+        if !l.sensors.is_empty() && !l.sensors.iter().any(|s| s.channel == self.reference_channel())
         {
             return err(
                 "lidar.sensors",
                 format!(
                     "must include the reference channel {} (evaluation distances are measured from its keyframe)",
-                    crate::truckscenes::REFERENCE_CHANNEL
+                    self.reference_channel()
                 ),
             );
         }
@@ -720,8 +932,10 @@ impl Preset {
         if l.sensors.is_empty() {
             return err(
                 "lidar.sensors",
-                "at least the reference LiDAR (LIDAR_LEFT) is needed: keyframes are defined by it"
-                    .into(),
+                format!(
+                    "at least the reference LiDAR ({}) is needed: keyframes are defined by it",
+                    self.reference_channel()
+                ),
             );
         }
         Ok(())

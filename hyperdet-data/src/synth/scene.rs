@@ -18,7 +18,7 @@
 use super::annotate::{self, KeyBox};
 use super::calibration::{Calibration, calibrations};
 use super::lidar::{LidarSweep, ray_directions};
-use super::preset::Preset;
+use super::preset::{OutputFormat, Preset};
 use super::radar::RadarSweep;
 use super::raycast::Occluders;
 use super::sampling::stream;
@@ -129,28 +129,20 @@ fn timelines(p: &Preset) -> Vec<(Vec<i64>, Vec<usize>)> {
         best
     };
     let mut out = Vec::new();
-    let make = |phase_ms: f64, rate: f64| -> Vec<i64> {
-        let period = (1e6 / rate).round() as i64;
-        let phase = (phase_ms * 1000.0).round() as i64;
-        (0..)
-            .map(|i| phase + i * period)
-            .take_while(|&x| x <= end)
-            .collect()
-    };
-    // LIDAR_LEFT's keyframe readings define the sample timestamps.
-    let ref_lidar = p
-        .lidar
-        .sensors
-        .iter()
-        .find(|m| m.channel == crate::truckscenes::REFERENCE_CHANNEL)
-        .expect("validated: the reference LiDAR exists");
+    let make = |phase_ms: f64, rate: f64| reading_times(phase_ms, rate, end);
+    // The reference LiDAR's keyframe readings define the sample timestamps.
+    let ref_lidar = reference_lidar(p);
     let ref_times = make(ref_lidar.phase_ms, p.lidar.rate_hz);
     let sample_t: Vec<i64> = key_t
         .iter()
         .map(|&t| ref_times[nearest(&ref_times, t)])
         .collect();
     for m in &p.radar.sensors {
-        let times = make(m.phase_ms, p.radar.rate_hz);
+        let mut times = make(m.phase_ms, p.radar.rate_hz);
+        if p.format == OutputFormat::Omnihd {
+            // Only readings that fall into a sync record of the LiDAR's cycle are written.
+            times.retain(|&t| super::omnihd_writer::sync_slot(p, t).is_some());
+        }
         let keys = sample_t.iter().map(|&t| nearest(&times, t)).collect();
         out.push((times, keys));
     }
@@ -167,6 +159,26 @@ fn timelines(p: &Preset) -> Vec<(Vec<i64>, Vec<usize>)> {
     out
 }
 
+/// Reading times (us from the scene start) of a sensor with phase `phase_ms` at `rate` Hz, up
+/// to `end`.
+pub fn reading_times(phase_ms: f64, rate: f64, end: i64) -> Vec<i64> {
+    let period = (1e6 / rate).round() as i64;
+    let phase = (phase_ms * 1000.0).round() as i64;
+    (0..)
+        .map(|i| phase + i * period)
+        .take_while(|&x| x <= end)
+        .collect()
+}
+
+/// The reference LiDAR's mount ([`Preset::reference_channel`]).
+pub fn reference_lidar(p: &Preset) -> &super::preset::LidarMount {
+    p.lidar
+        .sensors
+        .iter()
+        .find(|m| m.channel == p.reference_channel())
+        .expect("validated: the reference LiDAR exists")
+}
+
 /// Simulates scene `scene` of `world` and writes its point files under `root`.
 pub fn simulate(
     preset: &Preset,
@@ -177,6 +189,9 @@ pub fn simulate(
 ) -> Result<SceneOutput, SynthError> {
     let tok = Tokens::new(preset.seed, scene);
     let cal = calibrations(preset);
+    if preset.format == OutputFormat::Omnihd {
+        super::omnihd_writer::create_dirs(root, &cal, scene)?;
+    }
     let n_radar = preset.radar.sensors.len();
     let lines = timelines(preset);
     let t0 = scene_t0(scene);
@@ -186,7 +201,7 @@ pub fn simulate(
             .lidar
             .sensors
             .iter()
-            .position(|m| m.channel == crate::truckscenes::REFERENCE_CHANNEL)
+            .position(|m| m.channel == preset.reference_channel())
             .expect("validated");
     let n_key = preset.keyframes;
     let sample_off: Vec<i64> = (0..n_key)
@@ -257,7 +272,16 @@ pub fn simulate(
         sample_tokens: &sample_tokens,
     };
     let name = sample_rows(&keys, preset, scene, world, &mut t);
-    let counts = reading_rows(&keys, &cal, &lines, (&jobs, &outs), &keyboxes, &mut t);
+    let counts = reading_rows(
+        &keys,
+        preset,
+        scene,
+        &cal,
+        &lines,
+        (&jobs, &outs),
+        &keyboxes,
+        &mut t,
+    );
     ego_motion_rows(&keys, world, &mut t);
     annotation_rows(&keys, world, &keyboxes, &counts, &mut t);
     let PointCounts {
@@ -346,8 +370,11 @@ fn sample_rows(
 
 /// The sample_data and ego_pose rows of every reading (`jobs` and their outputs, in timeline
 /// order), and the points they gave.
+#[allow(clippy::too_many_arguments)]
 fn reading_rows(
     keys: &SceneKeys,
+    preset: &Preset,
+    scene: usize,
     cal: &[Calibration],
     lines: &[(Vec<i64>, Vec<usize>)],
     (jobs, outs): (&[Job], &[JobOut]),
@@ -414,8 +441,12 @@ fn reading_rows(
                 sample_token: sample_tokens[owner].clone(),
                 ego_pose_token: pose_token,
                 calibrated_sensor_token: make_token(&["calib", &c.channel]),
-                filename: file_name(&c.channel, is_key, ts),
-                fileformat: "pcd".into(),
+                filename: reading_path(preset, scene, c, is_key, ts),
+                fileformat: match preset.format {
+                    OutputFormat::Truckscenes => "pcd",
+                    OutputFormat::Omnihd => "bin",
+                }
+                .into(),
                 width: 0,
                 height: 0,
                 timestamp: ts,
@@ -528,6 +559,20 @@ fn annotation_rows(
     }
 }
 
+/// The point file of a reading, relative to the root: [`file_name`] (TruckScenes) or
+/// [`super::omnihd_writer::reading_path`] (OmniHD-Scenes).
+pub fn reading_path(preset: &Preset, scene: usize, c: &Calibration, is_key: bool, ts: i64) -> String {
+    match preset.format {
+        OutputFormat::Truckscenes => file_name(&c.channel, is_key, ts),
+        OutputFormat::Omnihd => super::omnihd_writer::reading_path(
+            &super::omnihd_writer::clip_token(scene),
+            &c.channel,
+            c.modality,
+            ts,
+        ),
+    }
+}
+
 /// `samples/<CH>/<CH>_<ts>.pcd` for keyframe data, `sweeps/...` otherwise.
 pub fn file_name(channel: &str, is_key: bool, ts: i64) -> String {
     let folder = if is_key { "samples" } else { "sweeps" };
@@ -565,9 +610,14 @@ fn run_job(
         job.index as u64,
     ]);
     let is_key = job.key.is_some();
-    let path = root.join(file_name(&c.channel, is_key, ts));
+    let path = root.join(reading_path(preset, scene, c, is_key, ts));
+    let omnihd = preset.format == OutputFormat::Omnihd;
 
-    let (xyz, encoded): (Vec<[f32; 3]>, Vec<u8>) = if job.sensor < n_radar {
+    // The points as a reader gets them (for the box counts), whether they are in the ego frame
+    // (else the sensor frame), the encoded file and the number of points written.
+    let (xyz, in_ego, encoded, written): (Vec<[f32; 3]>, bool, Vec<u8>, usize) = if job.sensor
+        < n_radar
+    {
         let mount = &preset.radar.sensors[job.sensor];
         let lever = Vector3::new(c.translation[0], c.translation[1], c.translation[2]);
         let sweep = RadarSweep {
@@ -582,11 +632,24 @@ fn run_job(
             scene_seed: [preset.seed, scene as u64],
         };
         let det = sweep.run(&mut rng);
-        let cloud = RadarCloud {
-            points: det.into_iter().map(|d| d.point).collect(),
-        };
-        let bytes = encode_pcd(&cloud.to_table(), DataEncoding::from(preset.radar.encoding))?;
-        (cloud.points.iter().map(|p| p.xyz).collect(), bytes)
+        if omnihd {
+            let v = sensor_pose.rotation.inverse() * Vector3::from(sweep.v_sensor);
+            let enc = super::omnihd_writer::encode_radar(
+                &det,
+                preset,
+                mount,
+                [v.x, v.y, v.z],
+                &mut rng,
+            );
+            (enc.valid_xyz, false, enc.bytes, det.len())
+        } else {
+            let cloud = RadarCloud {
+                points: det.into_iter().map(|d| d.point).collect(),
+            };
+            let bytes = encode_pcd(&cloud.to_table(), DataEncoding::from(preset.radar.encoding))?;
+            let n = cloud.points.len();
+            (cloud.points.iter().map(|p| p.xyz).collect(), false, bytes, n)
+        }
     } else {
         let li = job.sensor - n_radar;
         let sweep = LidarSweep {
@@ -599,8 +662,15 @@ fn run_job(
             timestamp: ts as u64,
         };
         let cloud = sweep.run(&mut rng);
-        let bytes = encode_pcd(&cloud.to_table(), DataEncoding::from(preset.lidar.encoding))?;
-        (cloud.xyz, bytes)
+        if omnihd {
+            let (xyz, bytes) = super::omnihd_writer::encode_lidar(&cloud, &ego_from_sensor);
+            let n = xyz.len();
+            (xyz, true, bytes, n)
+        } else {
+            let bytes = encode_pcd(&cloud.to_table(), DataEncoding::from(preset.lidar.encoding))?;
+            let n = cloud.xyz.len();
+            (cloud.xyz, false, bytes, n)
+        }
     };
     std::fs::write(&path, &encoded).map_err(|source| SynthError::Io {
         path: path.clone(),
@@ -615,7 +685,11 @@ fn run_job(
     let ego_rotation = quat_to_wxyz(&ego.pose.rotation);
     let counts = job.key.map(|k| {
         // Exactly what a reader computes from the written records and file.
-        let g = pose_from(ego_translation, ego_rotation) * ego_from_sensor;
+        let g = if in_ego {
+            pose_from(ego_translation, ego_rotation)
+        } else {
+            pose_from(ego_translation, ego_rotation) * ego_from_sensor
+        };
         let pts = xyz.iter().map(|p| {
             let q = g.transform_point(&Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
             [q.x, q.y, q.z]
@@ -626,7 +700,7 @@ fn run_job(
         ego_translation,
         ego_rotation,
         counts,
-        points: xyz.len() as u64,
+        points: written as u64,
         bytes: encoded.len() as u64,
     })
 }

@@ -129,7 +129,7 @@ impl World {
                 duration,
                 density: w.traffic_density,
                 ego: ego_motion,
-                ego_length: 20.0,
+                ego_length: preset.ego.length_m,
             };
             actors.extend(traffic::place(&mut rng, &spec));
         }

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::loss::DEFAULT_CODE_WEIGHTS;
 use crate::voxel::VoxelGrid;
+use hyperdet_data::omnihd::DETECTION_CLASSES as OMNIHD_CLASSES;
 use hyperdet_data::truckscenes::categories::DETECTION_CLASSES;
 
 use super::ModelError;
@@ -228,12 +229,16 @@ impl DetectorConfig {
         let mut seen = std::collections::HashSet::new();
         for g in &self.class_groups {
             for c in g {
-                if !DETECTION_CLASSES.contains(&c.as_str()) {
+                // TruckScenes' classes or OmniHD-Scenes' (car, pedestrian, rider, large_vehicle).
+                if !DETECTION_CLASSES.contains(&c.as_str())
+                    && !OMNIHD_CLASSES.contains(&c.as_str())
+                {
                     return bad(
                         "class_groups",
                         format!(
-                            "unknown class {c:?} (known: {})",
-                            DETECTION_CLASSES.join(", ")
+                            "unknown class {c:?} (known: TruckScenes {}; OmniHD-Scenes {})",
+                            DETECTION_CLASSES.join(", "),
+                            OMNIHD_CLASSES.join(", ")
                         ),
                     );
                 }

@@ -166,8 +166,8 @@ impl Default for AugmentConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvalSection {
-    /// `truckscenes-50m` (the paper's) or `truckscenes` (the detector's final evaluation
-    /// scores global-frame boxes; `omnihd` is for `hyperdet eval`).
+    /// `truckscenes-50m` (the paper's), `truckscenes` (both score global-frame boxes) or
+    /// `omnihd` (keyframe ego-frame boxes, mAP / ODS; `detect` then writes ego-frame boxes).
     #[serde(default = "default_protocol")]
     pub protocol: Protocol,
     /// Evaluate on this split at the end (default: `data.val_split`).
@@ -279,12 +279,6 @@ impl ExperimentConfig {
                     cp.per_class.len()
                 );
             }
-        }
-        if !self.eval.protocol.is_truckscenes() {
-            bail!(
-                "eval.protocol: {:?} is not a protocol train-det evaluates with (known: truckscenes-50m, truckscenes)",
-                self.eval.protocol.name()
-            );
         }
         if self.data.min_box_points < 0 {
             bail!("data.min_box_points must be >= 0");

@@ -17,7 +17,10 @@ use hyperdet_data::geometry::{Pose, quat_to_wxyz, yaw_quat};
 use hyperdet_det::augment::copy_paste::copy_paste;
 use hyperdet_det::augment::global::{flip_y, rotate, scale};
 use hyperdet_det::augment::gt_database::GtDatabase;
-use hyperdet_det::eval::{EvalBox, Meta, Submission, Summary, evaluate_truckscenes};
+use hyperdet_det::eval::{
+    EvalBox, Meta, Protocol, Submission, Summary, evaluate_omnihd_owned, evaluate_truckscenes,
+    load_gt_ego,
+};
 use hyperdet_det::model::{Detection, DetectorNet, decode};
 use hyperdet_det::sample::{DetSample, GtBox, PointFeatures};
 use rand::Rng;
@@ -115,6 +118,16 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
     let device = Device::flex().autodiff();
     let mut model = init_model(cfg, &device)?;
     let classes = model.classes();
+    if let Some(c) = classes
+        .iter()
+        .find(|c| !ds.detection_classes().contains(&c.as_str()))
+    {
+        bail!(
+            "model.class_groups: {c:?} is not a detection class of {} (its classes: {})",
+            cfg.data.root.display(),
+            ds.detection_classes().join(", ")
+        );
+    }
     let mut tokens = ds.split_keyframes(&cfg.data.train_split)?;
     if let Some(n) = cfg.data.max_train_frames {
         tokens.truncate(n);
@@ -239,8 +252,7 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
         let split = cfg.eval.split.clone().unwrap_or(cfg.data.val_split.clone());
         let sub = detect_split(&ds, &model.valid(), cfg, &split, opts.quiet)?;
         sub.write(&run.join(format!("results_{split}.json")))?;
-        let ecfg = cfg.eval.protocol.config();
-        let summary = evaluate_truckscenes(&ds, &split, &sub, &ecfg)?;
+        let summary = evaluate_protocol(&ds, &split, &sub, cfg.eval.protocol)?;
         hyperdet_data::atomic::write_atomic(
             &run.join(format!("metrics_{split}.json")),
             summary.to_json_pretty().as_bytes(),
@@ -400,13 +412,24 @@ pub fn detect_split(
     let loaded = load_samples(ds, &tokens, &cfg.data, &classes)?;
     let pb = bar(loaded.len() as u64, quiet, "detect");
     let mut sub = Submission::new(Meta::radar_only());
+    // The TruckScenes protocols score global-frame boxes; OmniHD's keyframe ego-frame boxes
+    // without attributes.
+    let ego_frame = !cfg.eval.protocol.is_truckscenes();
+    let identity = Pose::identity();
     for chunk in loaded.chunks(cfg.train.batch_size.max(1)) {
         let samples: Vec<DetSample> = chunk.iter().map(|(s, _)| s.clone()).collect();
         let dets = detect_samples(model, &samples, samples.len())?;
         for ((s, pose), d) in chunk.iter().zip(dets) {
+            let pose = if ego_frame { &identity } else { pose };
             let boxes: Vec<EvalBox> = d
                 .iter()
-                .map(|x| to_eval_box(&s.sample_token, x, pose))
+                .map(|x| {
+                    let mut b = to_eval_box(&s.sample_token, x, pose);
+                    if ego_frame {
+                        b.attribute_name = "".into();
+                    }
+                    b
+                })
                 .collect();
             sub.results.add_boxes(&s.sample_token, boxes);
         }
@@ -414,6 +437,23 @@ pub fn detect_split(
     }
     pb.finish_and_clear();
     Ok(sub)
+}
+
+/// Scores a submission of `split` under `protocol`: the TruckScenes protocols on global-frame
+/// boxes, `omnihd` on keyframe ego-frame boxes against `load_gt_ego` (the OmniHD annotations on
+/// an OmniHD root).
+pub fn evaluate_protocol(
+    ds: &Dataset,
+    split: &str,
+    sub: &Submission,
+    protocol: Protocol,
+) -> Result<Summary> {
+    let cfg = protocol.config();
+    Ok(if protocol.is_truckscenes() {
+        evaluate_truckscenes(ds, split, sub, &cfg)?
+    } else {
+        evaluate_omnihd_owned(load_gt_ego(ds, split)?, sub.results.clone(), &cfg)?
+    })
 }
 
 /// `hyperdet detect`: a checkpoint's model over a split, written as a submission.
@@ -445,6 +485,6 @@ pub fn detect_main(
     if !evaluate {
         return Ok(None);
     }
-    let summary = evaluate_truckscenes(&ds, split, &sub, &cfg.eval.protocol.config())?;
+    let summary = evaluate_protocol(&ds, split, &sub, cfg.eval.protocol)?;
     Ok(Some(summary))
 }
