@@ -34,7 +34,13 @@ fn table(root: &Path, name: &str) -> Value {
 /// Little-endian float32 records of `n` floats.
 fn records(path: &Path, n: usize) -> Vec<Vec<f32>> {
     let b = std::fs::read(path).unwrap();
-    assert_eq!(b.len() % (4 * n), 0, "{}: {} bytes", path.display(), b.len());
+    assert_eq!(
+        b.len() % (4 * n),
+        0,
+        "{}: {} bytes",
+        path.display(),
+        b.len()
+    );
     b.chunks_exact(4 * n)
         .map(|r| {
             r.chunks_exact(4)
@@ -145,7 +151,11 @@ fn written_layout_matches_the_documented_omnihd_layout() {
         .iter()
         .map(|e| {
             (
-                format!("{}_{}", e["scene_token"].as_str().unwrap(), e["token"].as_str().unwrap()),
+                format!(
+                    "{}_{}",
+                    e["scene_token"].as_str().unwrap(),
+                    e["token"].as_str().unwrap()
+                ),
                 mat(&e["pose"]),
             )
         })
@@ -153,7 +163,11 @@ fn written_layout_matches_the_documented_omnihd_layout() {
     let imu_table = table(&root, "imu_data");
     let mut imu: HashMap<String, &Value> = HashMap::new();
     for e in imu_table.as_array().unwrap() {
-        let key = format!("{}_{}", e["scene_token"].as_str().unwrap(), e["token"].as_str().unwrap());
+        let key = format!(
+            "{}_{}",
+            e["scene_token"].as_str().unwrap(),
+            e["token"].as_str().unwrap()
+        );
         assert!(poses.contains_key(&key), "imu {key} has a pose");
         let v = &e["velocity_ego"];
         assert!(f(&v[0]) > 1.0 && f(&v[1]).abs() < 0.1, "{v}");
@@ -172,7 +186,8 @@ fn written_layout_matches_the_documented_omnihd_layout() {
         .collect();
     assert_eq!(tokens.len(), sd.len());
     let mut referenced: BTreeSet<PathBuf> = BTreeSet::new();
-    let (mut n_points, mut n_invalid, mut n_moving, mut n_checked) = (0usize, 0usize, 0usize, 0usize);
+    let (mut n_points, mut n_invalid, mut n_moving, mut n_checked) =
+        (0usize, 0usize, 0usize, 0usize);
     let mut power_minus_snr: Vec<f64> = Vec::new();
     let mut lidar_z: Vec<f64> = Vec::new();
     for r in sd {
@@ -196,7 +211,8 @@ fn written_layout_matches_the_documented_omnihd_layout() {
             // The radar's ego pose is keyed by its own time, the file stem.
             assert_eq!(r["ego_pose"][ch].as_str().unwrap(), stem);
             // Within half a LiDAR cycle of the record's (LiDAR) time.
-            let dt = stem.parse::<i64>().unwrap() - r["token"].as_str().unwrap().parse::<i64>().unwrap();
+            let dt =
+                stem.parse::<i64>().unwrap() - r["token"].as_str().unwrap().parse::<i64>().unwrap();
             assert!(dt.abs() <= 50_000, "{path}: {dt} us from its record");
             let key = format!("{clip}_{stem}");
             let (m_cal, imu) = (&radar2ego[&(clip.clone(), ch.clone())], imu[&key]);
@@ -219,7 +235,8 @@ fn written_layout_matches_the_documented_omnihd_layout() {
                 // motion_state: |v_r - static expectation| > 0.5 m/s, from the file alone.
                 let pr: [f64; 3] = std::array::from_fn(|i| rec[i] as f64);
                 let n = (pr[0] * pr[0] + pr[1] * pr[1] + pr[2] * pr[2]).sqrt();
-                let v_static = -(pr[0] * v_sensor[0] + pr[1] * v_sensor[1] + pr[2] * v_sensor[2]) / n;
+                let v_static =
+                    -(pr[0] * v_sensor[0] + pr[1] * v_sensor[1] + pr[2] * v_sensor[2]) / n;
                 let res = (rec[3] as f64 - v_static).abs();
                 if (res - 0.5).abs() > 1e-3 {
                     assert_eq!(motion == 1.0, res > 0.5, "{path}: residual {res}");
@@ -230,7 +247,10 @@ fn written_layout_matches_the_documented_omnihd_layout() {
         for (ch, path) in r["lidar"].as_object().unwrap() {
             assert_eq!(ch, LIDAR);
             let path = path.as_str().unwrap();
-            assert_eq!(path, format!("{clip}/lidar/{LIDAR}/{}.bin", r["token"].as_str().unwrap()));
+            assert_eq!(
+                path,
+                format!("{clip}/lidar/{LIDAR}/{}.bin", r["token"].as_str().unwrap())
+            );
             assert!(referenced.insert(root.join(path)), "{path} twice");
             for rec in records(&root.join(path), 6) {
                 assert!(rec.iter().all(|x| x.is_finite()));
@@ -241,7 +261,10 @@ fn written_layout_matches_the_documented_omnihd_layout() {
             }
         }
         for (ch, pose) in r["ego_pose"].as_object().unwrap() {
-            assert!(poses.contains_key(&format!("{clip}_{}", pose.as_str().unwrap())), "{ch}");
+            assert!(
+                poses.contains_key(&format!("{clip}_{}", pose.as_str().unwrap())),
+                "{ch}"
+            );
         }
     }
     // Every point file on disk is referenced exactly once.
@@ -265,13 +288,19 @@ fn written_layout_matches_the_documented_omnihd_layout() {
         "{n_invalid} of {n_points} invalid"
     );
     // Moving traffic exists, but most returns are of the static world.
-    assert!(n_moving > 0 && n_moving < n_points / 2, "{n_moving} of {n_points} moving");
+    assert!(
+        n_moving > 0 && n_moving < n_points / 2,
+        "{n_moving} of {n_points} moving"
+    );
     assert!(n_checked > n_points * 99 / 100);
     // power = measured radar equation + 40 dB noise floor, SNR = the detection's: they differ
     // by the measurement noise (median within 2 dB of the floor).
     power_minus_snr.sort_by(f64::total_cmp);
     let med = power_minus_snr[power_minus_snr.len() / 2];
-    assert!((med - p.omnihd.noise_floor_db).abs() < 2.0, "median power - SNR {med}");
+    assert!(
+        (med - p.omnihd.noise_floor_db).abs() < 2.0,
+        "median power - SNR {med}"
+    );
     // The LiDAR is in the ego frame (origin on the ground), not the sensor frame (1.9 m up):
     // the lowest nearby returns are the ground at z ~ 0.
     lidar_z.sort_by(f64::total_cmp);
@@ -285,8 +314,14 @@ fn written_layout_matches_the_documented_omnihd_layout() {
     assert_eq!(samples.len(), p.scenes * p.keyframes);
     for s in samples {
         let tok = s["token"].as_str().unwrap();
-        assert_eq!(tok.parse::<i64>().unwrap(), s["timestamp"].as_i64().unwrap());
-        assert!(tokens[tok]["lidar"].get(LIDAR).is_some(), "keyframe {tok} has its LiDAR");
+        assert_eq!(
+            tok.parse::<i64>().unwrap(),
+            s["timestamp"].as_i64().unwrap()
+        );
+        assert!(
+            tokens[tok]["lidar"].get(LIDAR).is_some(),
+            "keyframe {tok} has its LiDAR"
+        );
     }
     let anns = table(&root, "annotations");
     let mut n_boxes = 0;
@@ -297,16 +332,25 @@ fn written_layout_matches_the_documented_omnihd_layout() {
             n_boxes += 1;
             let (c, s) = (&b["center"], &b["size"]);
             assert!(f(&c["x"]).hypot(f(&c["y"])) <= 150.0, "ego frame: {c}");
-            assert!(f(&c["z"]).abs() < 6.0);
+            assert!(f(&c["z"]).abs() < 8.0, "{b}");
             let cat = b["category"].as_str().unwrap();
             classes.insert(cat.to_string());
             if ["car", "truck", "bus", "trailer", "van", "light_truck"].contains(&cat) {
                 assert!(f(&s["x"]) > f(&s["y"]), "{cat}: length x > width y: {s}");
+                // On the road: the centre half its height above the ego frame's ground plane
+                // (within the 2 % grade's and the roughness' reach).
+                assert!(
+                    (f(&c["z"]) - f(&s["z"]) / 2.0).abs()
+                        < 0.1 + 0.02 * f(&c["x"]).hypot(f(&c["y"])),
+                    "{b}"
+                );
             }
             let vis = b["visibility"].as_i64().unwrap();
             assert!(vis == 0 || vis == 1);
             assert!(ids.insert(b["id"].as_i64().unwrap()), "track id twice");
-            assert!(b["num_lidar_pts"].as_i64().unwrap() + b["num_radar_pts"].as_i64().unwrap() > 0);
+            assert!(
+                b["num_lidar_pts"].as_i64().unwrap() + b["num_radar_pts"].as_i64().unwrap() > 0
+            );
             assert!(f(&b["rotation"]["z"]).abs() <= std::f64::consts::PI + 1e-9);
         }
     }
@@ -328,10 +372,19 @@ fn the_reader_opens_the_synthetic_omnihd_world() {
     // Six radars, 0.5 s of sweeps at 10 Hz each, the invalid points dropped and counted.
     let channels: BTreeSet<&str> = fr.radar.iter().map(|s| s.meta.channel.as_str()).collect();
     assert_eq!(channels.len(), 6);
-    assert!(fr.radar.iter().map(|s| s.meta.dropped_invalid).sum::<usize>() > 0);
+    assert!(
+        fr.radar
+            .iter()
+            .map(|s| s.meta.dropped_invalid)
+            .sum::<usize>()
+            > 0
+    );
     assert!(fr.lidar.iter().map(|l| l.cloud.len()).sum::<usize>() > 1000);
     assert!(!fr.annotations.is_empty());
     // Sweeps of the window: about 0.5 s at 10 Hz per radar.
     let per_radar = fr.radar.len() as f64 / 6.0;
-    assert!((4.0..=7.0).contains(&per_radar), "{per_radar} sweeps per radar");
+    assert!(
+        (4.0..=7.0).contains(&per_radar),
+        "{per_radar} sweeps per radar"
+    );
 }

@@ -212,12 +212,17 @@ fn synthetic_omnihd_world_end_to_end() {
         o
     };
     let r = root.to_str().unwrap();
-    run(&["synth", "--preset", "smoke", "--format", "omnihd", "--out", r, "--quiet"]);
+    run(&[
+        "synth", "--preset", "smoke", "--format", "omnihd", "--out", r, "--quiet",
+    ]);
 
     let v: Value = serde_json::from_slice(&run(&["info", "--json", r]).stdout).unwrap();
     assert_eq!(v["format"], "omnihd");
     assert_eq!(v["version"], "v1.0-trainval");
-    assert_eq!((v["scenes"].as_u64(), v["keyframes"].as_u64()), (Some(2), Some(12)));
+    assert_eq!(
+        (v["scenes"].as_u64(), v["keyframes"].as_u64()),
+        (Some(2), Some(12))
+    );
     let classes: Vec<&str> = v["annotations_per_class"]
         .as_object()
         .unwrap()
@@ -227,7 +232,10 @@ fn synthetic_omnihd_world_end_to_end() {
     assert_eq!(classes, ["car", "large_vehicle", "pedestrian", "rider"]);
     assert!(v["annotations_per_class"]["car"].as_u64().unwrap() > 0);
     assert_eq!(v["sensors"].as_array().unwrap().len(), 7);
-    assert_eq!((v["splits"]["train"].as_u64(), v["splits"]["val"].as_u64()), (Some(1), Some(1)));
+    assert_eq!(
+        (v["splits"]["train"].as_u64(), v["splits"]["val"].as_u64()),
+        (Some(1), Some(1))
+    );
 
     // stats reads the .bin files and measures box distances from lidar_top_compensation.
     let s: Value = serde_json::from_slice(&run(&["stats", r, "--json"]).stdout).unwrap();
@@ -243,9 +251,12 @@ fn synthetic_omnihd_world_end_to_end() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("12 written"));
     let q: Value = serde_json::from_slice(&run(&["quality", r, "--json"]).stdout).unwrap();
     for stage in ["accumulated", "validated", "compensated"] {
-        assert!(q[stage]["returns"].as_u64().unwrap() > 0, "{q}");
+        assert!(q["report"][stage]["returns"].as_u64().unwrap() > 0, "{q}");
+        assert!(q["report"][stage]["boxes"].as_u64().unwrap() > 0, "{q}");
+        let f = q[stage]["f_score"].as_f64().unwrap();
+        assert!(f > 0.0 && f <= 1.0, "{q}");
     }
-    assert!(q["keyframes"].as_u64().unwrap() > 0);
+    assert_eq!(q["report"]["keyframes"], 12);
 
     // A few training steps of the smoke config on the refine cache.
     let cfg_text = std::fs::read_to_string(
@@ -269,7 +280,11 @@ fn synthetic_omnihd_world_end_to_end() {
         runs.to_str().unwrap(),
         "--no-eval",
     ]);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("omnihd_smoke: 3 steps"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("omnihd_smoke: 3 steps"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let ck = runs.join("omnihd_smoke/checkpoint.hdck");
     let preds = dir.path().join("preds.json");
     run(&[
@@ -291,7 +306,15 @@ fn synthetic_omnihd_world_end_to_end() {
 
     let o = hyperdet()
         .arg("eval")
-        .args(["--data", r, "--split", "val", "--protocol", "omnihd", "--json"])
+        .args([
+            "--data",
+            r,
+            "--split",
+            "val",
+            "--protocol",
+            "omnihd",
+            "--json",
+        ])
         .arg("--results")
         .arg(&preds)
         .output()

@@ -24,6 +24,13 @@ use crate::ground::{GroundError, GroundLabel, Patchwork, PatchworkParams};
 use crate::metrics::PointIndex;
 use std::collections::HashMap;
 
+/// Patchwork++'s sensor height for a LiDAR whose calibration puts it at or below the ego
+/// origin, i.e. whose points are given in the ego frame with an identity calibration
+/// (OmniHD-Scenes' `lidar_top_compensation`, whose mount the dataset does not publish): the
+/// points are seen from a virtual sensor this far above the ground under the ego origin, metres
+/// (the roof height of the synthetic OmniHD rig, docs/omnihd.md).
+pub const EGO_FRAME_LIDAR_HEIGHT_M: f64 = 1.9;
+
 /// Parameters of target building.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -138,14 +145,22 @@ pub fn lidar_nonground(frame: &Frame, cfg: &TargetConfig) -> Result<LidarKey, Gr
             .collect();
         let flags = if cfg.ground_removal {
             let s = key_from_sensor.translation.vector;
+            let mut sensor = [s.x as f32, s.y as f32, s.z as f32];
+            let mut height = s.z - cfg.ego_origin_height;
+            if height <= 0.0 {
+                // A LiDAR "at" the ego origin: its points come in the ego frame already (an
+                // identity calibration, OmniHD-Scenes' `lidar_top_compensation`), the mount is
+                // unknown; they are seen from a virtual roof sensor.
+                height = EGO_FRAME_LIDAR_HEIGHT_M;
+                sensor[2] = (cfg.ego_origin_height + height) as f32;
+            }
             let params = PatchworkParams {
-                sensor_height: s.z - cfg.ego_origin_height,
+                sensor_height: height,
                 ..cfg.ground.clone()
             };
             let mut pw = Patchwork::new(params)?;
             let intensity = patchwork_intensity(&sweep.cloud.intensity, cfg.lidar_intensity_scale);
-            let seg =
-                pw.estimate_from(&xyz, Some(&intensity), [s.x as f32, s.y as f32, s.z as f32])?;
+            let seg = pw.estimate_from(&xyz, Some(&intensity), sensor)?;
             seg.labels
                 .iter()
                 .map(|l| *l == GroundLabel::Nonground)

@@ -267,15 +267,13 @@ fn write_all(
         for c in &cal {
             for folder in ["samples", "sweeps"] {
                 let d = root.join(folder).join(&c.channel);
-                std::fs::create_dir_all(&d)
-                    .map_err(|source| SynthError::Io { path: d, source })?;
+                std::fs::create_dir_all(&d).map_err(|source| SynthError::Io { path: d, source })?;
             }
         }
     }
     // Scenes in parallel; each writes its files as it goes and returns only its tables (and,
     // for OmniHD-Scenes, the same rows in that format: its IMU records need the world).
-    let scenes: Vec<(scene::SceneOutput, Option<crate::omnihd::OmniHdTables>)> = (0
-        ..preset.scenes)
+    let scenes: Vec<(scene::SceneOutput, Option<crate::omnihd::OmniHdTables>)> = (0..preset.scenes)
         .into_par_iter()
         .map(|i| {
             let world = world_of(i);

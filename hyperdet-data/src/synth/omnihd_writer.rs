@@ -167,7 +167,8 @@ pub fn encode_lidar(cloud: &LidarCloud, ego_from_sensor: &Pose) -> (Vec<[f32; 3]
     let mut bytes = Vec::with_capacity(cloud.len() * 24);
     let mut xyz = Vec::with_capacity(cloud.len());
     for (p, &i) in cloud.xyz.iter().zip(&cloud.intensity) {
-        let q = ego_from_sensor.transform_point(&Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+        let q =
+            ego_from_sensor.transform_point(&Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
         let e = [q.x as f32, q.y as f32, q.z as f32];
         for v in [e[0], e[1], e[2], i, 0.0, 0.0] {
             bytes.extend_from_slice(&v.to_le_bytes());
@@ -289,8 +290,13 @@ pub fn scene_tables(
         let c = by_calib[&sd.calibrated_sensor_token];
         let e = poses[sd.ego_pose_token.as_str()];
         let off = sd.timestamp - t0;
-        let k = sync_slot(p, off)
-            .ok_or_else(|| invalid("sample_data", &sd.token, format!("reading at {off} us has no sync record")))?;
+        let k = sync_slot(p, off).ok_or_else(|| {
+            invalid(
+                "sample_data",
+                &sd.token,
+                format!("reading at {off} us has no sync record"),
+            )
+        })?;
         let rec = records[k].get_or_insert_with(|| SyncRecord {
             token: (t0 + slots[k]).to_string(),
             prev: String::new(),
@@ -498,7 +504,11 @@ pub fn write_tables(root: &Path, version: &str, t: &OmniHdTables) -> Result<(), 
         });
     }
     let dir = root.join(version);
-    fn put<T: serde::Serialize + ?Sized>(dir: &Path, name: &str, rows: &T) -> Result<(), DatasetError> {
+    fn put<T: serde::Serialize + ?Sized>(
+        dir: &Path,
+        name: &str,
+        rows: &T,
+    ) -> Result<(), DatasetError> {
         let path = dir.join(format!("{name}.json"));
         let bytes = serde_json::to_vec_pretty(rows).map_err(|e| DatasetError::json(&path, &e))?;
         crate::atomic::write_atomic(&path, &bytes)
@@ -558,7 +568,11 @@ mod tests {
             ("vehicle.bicycle", car, Some("rider")),
             ("vehicle.motorcycle", car, Some("rider")),
             ("human.pedestrian.adult", car, Some("pedestrian")),
-            ("human.pedestrian.construction_worker", car, Some("pedestrian")),
+            (
+                "human.pedestrian.construction_worker",
+                car,
+                Some("pedestrian"),
+            ),
             ("movable_object.trafficcone", car, None),
             ("static_object.traffic_sign", car, None),
             ("animal", car, None),
@@ -570,11 +584,14 @@ mod tests {
 
     #[test]
     fn matrix_is_row_major_with_translation_in_the_last_column() {
-        let q = crate::geometry::quat_to_wxyz(&crate::geometry::yaw_quat(std::f64::consts::FRAC_PI_2));
+        let q =
+            crate::geometry::quat_to_wxyz(&crate::geometry::yaw_quat(std::f64::consts::FRAC_PI_2));
         let Matrix4::Flat(m) = matrix([1.0, 2.0, 3.0], q) else {
             panic!("flat")
         };
-        let want = [0.0, -1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0, 1.0, 3.0, 0.0, 0.0, 0.0, 1.0];
+        let want = [
+            0.0, -1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0, 1.0, 3.0, 0.0, 0.0, 0.0, 1.0,
+        ];
         for (a, b) in m.iter().zip(want) {
             assert!((a - b).abs() < 1e-12, "{m:?}");
         }

@@ -867,7 +867,11 @@ impl Preset {
             "lidar.sensors",
             l.sensors.iter().map(|s| s.channel.as_str()),
         )?;
-        if !l.sensors.is_empty() && !l.sensors.iter().any(|s| s.channel == self.reference_channel())
+        if !l.sensors.is_empty()
+            && !l
+                .sensors
+                .iter()
+                .any(|s| s.channel == self.reference_channel())
         {
             return err(
                 "lidar.sensors",

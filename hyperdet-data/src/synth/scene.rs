@@ -561,7 +561,13 @@ fn annotation_rows(
 
 /// The point file of a reading, relative to the root: [`file_name`] (TruckScenes) or
 /// [`super::omnihd_writer::reading_path`] (OmniHD-Scenes).
-pub fn reading_path(preset: &Preset, scene: usize, c: &Calibration, is_key: bool, ts: i64) -> String {
+pub fn reading_path(
+    preset: &Preset,
+    scene: usize,
+    c: &Calibration,
+    is_key: bool,
+    ts: i64,
+) -> String {
     match preset.format {
         OutputFormat::Truckscenes => file_name(&c.channel, is_key, ts),
         OutputFormat::Omnihd => super::omnihd_writer::reading_path(
@@ -634,13 +640,8 @@ fn run_job(
         let det = sweep.run(&mut rng);
         if omnihd {
             let v = sensor_pose.rotation.inverse() * Vector3::from(sweep.v_sensor);
-            let enc = super::omnihd_writer::encode_radar(
-                &det,
-                preset,
-                mount,
-                [v.x, v.y, v.z],
-                &mut rng,
-            );
+            let enc =
+                super::omnihd_writer::encode_radar(&det, preset, mount, [v.x, v.y, v.z], &mut rng);
             (enc.valid_xyz, false, enc.bytes, det.len())
         } else {
             let cloud = RadarCloud {
@@ -648,7 +649,12 @@ fn run_job(
             };
             let bytes = encode_pcd(&cloud.to_table(), DataEncoding::from(preset.radar.encoding))?;
             let n = cloud.points.len();
-            (cloud.points.iter().map(|p| p.xyz).collect(), false, bytes, n)
+            (
+                cloud.points.iter().map(|p| p.xyz).collect(),
+                false,
+                bytes,
+                n,
+            )
         }
     } else {
         let li = job.sensor - n_radar;

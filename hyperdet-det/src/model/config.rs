@@ -230,8 +230,7 @@ impl DetectorConfig {
         for g in &self.class_groups {
             for c in g {
                 // TruckScenes' classes or OmniHD-Scenes' (car, pedestrian, rider, large_vehicle).
-                if !DETECTION_CLASSES.contains(&c.as_str())
-                    && !OMNIHD_CLASSES.contains(&c.as_str())
+                if !DETECTION_CLASSES.contains(&c.as_str()) && !OMNIHD_CLASSES.contains(&c.as_str())
                 {
                     return bad(
                         "class_groups",
