@@ -1008,6 +1008,51 @@ mod tests {
     }
 
     #[test]
+    fn the_omnihd_rig_replaces_the_truck_rig_and_is_checked() {
+        for n in Preset::BUILTIN {
+            let ts = Preset::builtin(n).unwrap();
+            assert_eq!(ts.clone().for_format(OutputFormat::Truckscenes), ts);
+            let p = ts.clone().for_format(OutputFormat::Omnihd);
+            p.validate().unwrap();
+            assert_eq!(p.format, OutputFormat::Omnihd);
+            assert_eq!(p.reference_channel(), "lidar_top_compensation");
+            let radars: Vec<&str> = p.radar.sensors.iter().map(|s| s.channel.as_str()).collect();
+            assert_eq!(radars, crate::omnihd::RADAR_CHANNELS);
+            assert_eq!((p.radar.rate_hz, p.lidar.rate_hz), (10.0, 10.0));
+            assert_eq!(p.lidar.sensors.len(), 1);
+            // The LiDAR density of the preset's first LiDAR; the world and scenes unchanged.
+            let (a, b) = (&p.lidar.sensors[0], &ts.lidar.sensors[0]);
+            assert_eq!((a.beams, a.columns), (b.beams, b.columns));
+            assert_eq!((p.scenes, p.keyframes, &p.world), (ts.scenes, ts.keyframes, &ts.world));
+            assert!(!p.ego.trailer && p.ego.length_m < 5.0);
+            assert_eq!((p.version.as_str(), p.val_fraction), ("v1.0-trainval", 0.3));
+            // Applying it twice changes nothing.
+            assert_eq!(p.clone().for_format(OutputFormat::Omnihd), p);
+        }
+        let omni = || Preset::smoke().for_format(OutputFormat::Omnihd);
+        let mut p = omni();
+        p.radar.rate_hz = 20.0;
+        assert_eq!(p.validate().unwrap_err().key, "radar.rate_hz");
+        let mut p = omni();
+        p.radar.sensors[2].channel = "RADAR_LEFT_SIDE".into();
+        assert_eq!(p.validate().unwrap_err().key, "radar.sensors[2].channel");
+        let mut p = omni();
+        let mut second = p.lidar.sensors[0].clone();
+        second.channel = "lidar_front".into();
+        p.lidar.sensors.push(second);
+        assert_eq!(p.validate().unwrap_err().key, "lidar.sensors");
+        let mut p = omni();
+        p.omnihd.invalid_fraction = 1.5;
+        assert_eq!(p.validate().unwrap_err().key, "omnihd.invalid_fraction");
+        // The TruckScenes rig under the OmniHD format lacks its reference LiDAR.
+        let mut p = Preset::smoke();
+        p.format = OutputFormat::Omnihd;
+        assert_eq!(p.validate().unwrap_err().key, "lidar.sensors");
+        assert_eq!("omnihd".parse::<OutputFormat>(), Ok(OutputFormat::Omnihd));
+        assert!("nuscenes".parse::<OutputFormat>().unwrap_err().contains("truckscenes, omnihd"));
+    }
+
+    #[test]
     fn bad_values_name_their_key() {
         let mut p = Preset::smoke();
         p.radar.fov_azimuth_deg = -3.0;
