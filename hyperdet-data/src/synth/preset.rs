@@ -1023,7 +1023,10 @@ mod tests {
             // The LiDAR density of the preset's first LiDAR; the world and scenes unchanged.
             let (a, b) = (&p.lidar.sensors[0], &ts.lidar.sensors[0]);
             assert_eq!((a.beams, a.columns), (b.beams, b.columns));
-            assert_eq!((p.scenes, p.keyframes, &p.world), (ts.scenes, ts.keyframes, &ts.world));
+            assert_eq!(
+                (p.scenes, p.keyframes, &p.world),
+                (ts.scenes, ts.keyframes, &ts.world)
+            );
             assert!(!p.ego.trailer && p.ego.length_m < 5.0);
             assert_eq!((p.version.as_str(), p.val_fraction), ("v1.0-trainval", 0.3));
             // Applying it twice changes nothing.
@@ -1031,7 +1034,7 @@ mod tests {
         }
         let omni = || Preset::smoke().for_format(OutputFormat::Omnihd);
         let mut p = omni();
-        p.radar.rate_hz = 20.0;
+        p.radar.rate_hz = 5.0;
         assert_eq!(p.validate().unwrap_err().key, "radar.rate_hz");
         let mut p = omni();
         p.radar.sensors[2].channel = "RADAR_LEFT_SIDE".into();
@@ -1049,7 +1052,12 @@ mod tests {
         p.format = OutputFormat::Omnihd;
         assert_eq!(p.validate().unwrap_err().key, "lidar.sensors");
         assert_eq!("omnihd".parse::<OutputFormat>(), Ok(OutputFormat::Omnihd));
-        assert!("nuscenes".parse::<OutputFormat>().unwrap_err().contains("truckscenes, omnihd"));
+        assert!(
+            "nuscenes"
+                .parse::<OutputFormat>()
+                .unwrap_err()
+                .contains("truckscenes, omnihd")
+        );
     }
 
     #[test]
