@@ -332,3 +332,34 @@ fn synthetic_omnihd_world_end_to_end() {
     let tp_score: f64 = tp.values().map(|v| v.as_f64().unwrap()).sum();
     assert!((ods - (4.0 * m + tp_score) / 8.0).abs() < 1e-9, "{e}");
 }
+
+/// The OmniHD experiment configs parse, train the four OmniHD classes, evaluate with the OmniHD
+/// protocol and their grid covers its region (|x| <= 60 m, |y| <= 40 m).
+#[test]
+fn omnihd_experiment_configs_name_the_four_classes() {
+    for name in ["omnihd_smoke", "omnihd_mini_single", "omnihd_mini_refined"] {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../experiments/{name}.toml"));
+        let cfg = hyperdet_train::det::ExperimentConfig::load(&path).unwrap();
+        let mut classes: Vec<&str> = cfg
+            .model
+            .class_groups
+            .iter()
+            .flatten()
+            .map(String::as_str)
+            .collect();
+        classes.sort_unstable();
+        assert_eq!(
+            classes,
+            ["car", "large_vehicle", "pedestrian", "rider"],
+            "{name}"
+        );
+        assert_eq!(cfg.eval.protocol.name(), "omnihd", "{name}");
+        let r = cfg.model.grid.range;
+        assert!(
+            r[0] <= -60.0 && r[3] >= 60.0 && r[1] <= -40.0 && r[4] >= 40.0,
+            "{name}: {r:?}"
+        );
+        assert_eq!(cfg.data.val_split, "val");
+    }
+}
