@@ -388,3 +388,45 @@ fn the_reader_opens_the_synthetic_omnihd_world() {
         "{per_radar} sweeps per radar"
     );
 }
+
+/// Ground removal on the OmniHD LiDAR (ego frame, identity calibration, mount unknown to the
+/// reader): Patchwork++ sees it from the virtual 1.9 m sensor, and separates the ground plane
+/// of the ego frame (z = 0 on the synthetic world's plane ground) from what stands on it.
+#[test]
+fn ground_removal_works_on_the_ego_frame_lidar() {
+    use hyperdet_data::refine::TargetConfig;
+    use hyperdet_data::refine::pseudo_radar::lidar_nonground;
+    let (_d, root, _p) = world();
+    let ds = hyperdet_data::Dataset::open(&root).unwrap();
+    let key = ds.split_keyframes("train").unwrap()[2];
+    let fr = ds
+        .frame(key, &hyperdet_data::FrameOptions::default())
+        .unwrap();
+    let lk = lidar_nonground(&fr, &TargetConfig::default()).unwrap();
+    let (mut low, mut low_ground, mut high, mut high_nonground) = (0, 0, 0, 0);
+    for (p, ng) in lk.xyz.iter().zip(&lk.nonground) {
+        let r = (p[0] as f64).hypot(p[1] as f64);
+        if !(5.0..40.0).contains(&r) {
+            continue;
+        }
+        if p[2].abs() < 0.1 {
+            low += 1;
+            low_ground += usize::from(!ng);
+        } else if p[2] > 1.0 {
+            high += 1;
+            high_nonground += usize::from(*ng);
+        }
+    }
+    assert!(
+        low > 500 && high > 20,
+        "{low} ground-level, {high} high points"
+    );
+    assert!(
+        low_ground as f64 > 0.8 * low as f64,
+        "{low_ground} of {low} ground-level points are ground"
+    );
+    assert!(
+        high_nonground as f64 > 0.9 * high as f64,
+        "{high_nonground} of {high} high points are nonground"
+    );
+}
