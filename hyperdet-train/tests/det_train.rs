@@ -403,8 +403,19 @@ fn bad_experiment_configs_are_errors() {
         ),
         (base.replace("[\"car\"]", "[\"lorry\"]"), "unknown class"),
         (
-            base.replace("input = \"refined\"", "input = \"hyper\""),
+            base.replace("input = \"refined\"", "input = \"lidar\""),
             "unknown variant",
+        ),
+        (
+            base.replace("input = \"refined\"", "input = \"hyper\""),
+            "data.enhanced",
+        ),
+        (
+            base.replace(
+                "input = \"refined\"",
+                "input = \"refined\"\nenhanced = \"cache/x\"",
+            ),
+            "only read by data.input = \"hyper\"",
         ),
         (
             base.replace("protocol = \"truckscenes-50m\"", "protocol = \"kitti\""),
