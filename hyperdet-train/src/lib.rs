@@ -9,9 +9,11 @@
 //! - [`info`], [`stats_cmd`]: `hyperdet info` and `hyperdet stats`, what a dataset holds;
 //! - [`refine_cmd`]: `hyperdet refine` / `quality` / `bench refine`, the refinement cache;
 //! - [`det`]: `hyperdet train-det` / `detect` / `bench det`, detector training and inference;
-//! - [`eval_cmd`]: `hyperdet eval`, scoring a submission.
+//! - [`eval_cmd`]: `hyperdet eval`, scoring a submission;
+//! - [`device`]: `--device cpu|wgpu|cuda`, the one place a backend is picked.
 
 pub mod det;
+pub mod device;
 pub mod eval_cmd;
 pub mod info;
 pub mod refine_cmd;

@@ -285,6 +285,9 @@ impl SparseConv {
         } else {
             match formulation {
                 Formulation::NeighbourTable => neighbour_table(x, weight, &rules),
+                // Off the CPU backend the host path would copy both operands to the host and
+                // the result back: the tensor formulation, on the device.
+                Formulation::RuleBook if !on_host(&x) => per_offset(x, weight, &rules),
                 // Without autodiff no gradient can be asked for: the host forward.
                 Formulation::RuleBook if !x.is_autodiff() => per_offset_host(x, weight, &rules),
                 // With autodiff: one recorded operation, forward and backward on the host.
@@ -300,6 +303,12 @@ impl SparseConv {
         };
         input.derive(out, std::sync::Arc::clone(rules.out_sites()))
     }
+}
+
+/// Whether `x` lives on the CPU backend (Flex), where [`Formulation::RuleBook`] runs its rules
+/// on host buffers; on any other device it runs as [`Formulation::RuleBookOps`].
+pub fn on_host(x: &Tensor<2>) -> bool {
+    x.device() == burn::tensor::Device::flex()
 }
 
 /// `x` with a zero row appended at index `N` (the row inactive cells read).

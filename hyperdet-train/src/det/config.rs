@@ -202,6 +202,10 @@ pub struct ExperimentConfig {
     pub augment: AugmentConfig,
     #[serde(default)]
     pub eval: EvalSection,
+    /// Where to compute (`cpu`, `wgpu`, `cuda`; default `cpu`); `--device` overrides it. Not
+    /// part of the checkpoint key: a run may resume on another device ([`crate::device`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<crate::device::DeviceChoice>,
 }
 
 fn default_out() -> PathBuf {
@@ -290,6 +294,23 @@ impl ExperimentConfig {
             bail!("data.min_box_points must be >= 0");
         }
         Ok(())
+    }
+
+    /// The config as the checkpoint key sees it: everything but `device` (which changes where
+    /// the run computes, not what).
+    pub fn key_json(&self) -> Result<serde_json::Value> {
+        let mut key = self.clone();
+        key.device = None;
+        Ok(serde_json::to_value(&key)?)
+    }
+
+    /// The device choice of a command: its `--device` flag, else this config's `device`, else
+    /// `cpu`.
+    pub fn device_choice(
+        &self,
+        flag: Option<crate::device::DeviceChoice>,
+    ) -> crate::device::DeviceChoice {
+        crate::device::DeviceChoice::resolve(flag, self.device)
     }
 
     /// The run directory.

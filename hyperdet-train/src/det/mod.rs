@@ -7,11 +7,11 @@ pub mod train;
 
 use anyhow::{Context, Result};
 use burn::module::Module;
-use burn::tensor::Device;
 use hyperdet_data::Dataset;
 use std::path::PathBuf;
 use std::time::Instant;
 
+pub use crate::device::DeviceChoice;
 pub use config::ExperimentConfig;
 pub use train::{TrainOptions, TrainOutcome, detect_main, train};
 
@@ -34,6 +34,9 @@ pub struct TrainDetArgs {
     /// Stop after this many steps in all (a checkpoint is written; rerun to resume).
     #[arg(long)]
     pub stop_after: Option<usize>,
+    /// Compute on this device (default: the config's `device`, else cpu).
+    #[arg(long, value_enum)]
+    pub device: Option<DeviceChoice>,
 }
 
 pub fn train_det_main(a: &TrainDetArgs) -> Result<()> {
@@ -43,6 +46,9 @@ pub fn train_det_main(a: &TrainDetArgs) -> Result<()> {
     }
     if let Some(o) = &a.out_dir {
         cfg.out_dir = o.clone();
+    }
+    if a.device.is_some() {
+        cfg.device = a.device;
     }
     let t0 = Instant::now();
     let out = train(
@@ -95,6 +101,9 @@ pub struct DetectArgs {
     /// Also evaluate the submission (the split must be annotated).
     #[arg(long)]
     pub eval: bool,
+    /// Compute on this device (default: the config's `device`, else cpu).
+    #[arg(long, value_enum)]
+    pub device: Option<DeviceChoice>,
 }
 
 pub fn detect_cmd(a: &DetectArgs) -> Result<()> {
@@ -105,6 +114,7 @@ pub fn detect_cmd(a: &DetectArgs) -> Result<()> {
         &a.split,
         &a.out,
         a.eval,
+        a.device,
     )?;
     eprintln!("wrote {}", a.out.display());
     if let Some(s) = s {
@@ -129,6 +139,9 @@ pub struct BenchDetArgs {
     /// Time inference only (no training steps).
     #[arg(long)]
     pub no_train: bool,
+    /// Compute on this device (default: the config's `device`, else cpu).
+    #[arg(long, value_enum)]
+    pub device: Option<DeviceChoice>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -143,6 +156,8 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
     if let Some(d) = &a.data {
         cfg.data.root = d.clone();
     }
+    let choice = cfg.device_choice(a.device);
+    let plain = crate::device::open(choice)?;
     let ds = Dataset::open(&cfg.data.root)
         .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
     let mut tokens = ds.split_keyframes(&cfg.data.val_split)?;
@@ -155,7 +170,6 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
         );
     }
     tokens.truncate(a.frames.max(1));
-    let plain = Device::flex();
     let model = train::init_model(&cfg, &plain)?;
     let classes = model.classes();
     let samples: Vec<_> = data::load_samples(&ds, &tokens, &cfg.data, &classes)?
@@ -196,7 +210,7 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
         decode_ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
     // training steps
-    let ad = Device::flex().autodiff();
+    let ad = plain.clone().autodiff();
     let mut tm = train::init_model(&cfg, &ad)?;
     let mut state = crate::run::optim::AdamState::default();
     let bs = cfg.train.batch_size;
@@ -212,13 +226,13 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
         }
     }
     println!(
-        "{} ({:?}, {:?} input), {} keyframes x {} reps, {} threads",
+        "{} ({:?}, {:?} input), {} keyframes x {} reps, device {}",
         cfg.name,
         cfg.model.arch,
         cfg.data.input,
         samples.len(),
         a.reps,
-        rayon::current_num_threads()
+        crate::device::describe(choice, &plain)
     );
     println!(
         "  points per keyframe (median) {:.0}, voxels {:.0}",

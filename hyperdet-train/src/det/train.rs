@@ -28,6 +28,7 @@ use std::time::Instant;
 
 use super::config::ExperimentConfig;
 use super::data::load_samples;
+use crate::device::DeviceChoice;
 use crate::run::checkpoint::{self, Checkpoint, Position};
 use crate::run::optim::{AdamState, step};
 use crate::run::progress::bar;
@@ -39,11 +40,26 @@ pub const MODEL_GROUP: &str = "model";
 /// The checkpoint group of its optimiser state.
 pub const OPTIM_GROUP: &str = "optim";
 
-/// A network initialised from `cfg.train.seed` ([`seeded_init`]).
+/// A network initialised from `cfg.train.seed` ([`seeded_init`]) on `device`.
+///
+/// The initial weights do not depend on the device: on another device than the CPU the network
+/// is initialised on the CPU (same seed, same draws) and its tensors are copied onto a network
+/// built on `device` (every backend has its own RNG).
 pub fn init_model(cfg: &ExperimentConfig, device: &Device) -> Result<DetectorNet> {
-    seeded_init(device, cfg.train.seed, || {
-        cfg.model.init(device).map_err(anyhow::Error::from)
-    })
+    let host = Device::flex();
+    let init = |d: &Device| {
+        seeded_init(d, cfg.train.seed, || {
+            cfg.model.init(d).map_err(anyhow::Error::from)
+        })
+    };
+    if *device == host {
+        return init(device);
+    }
+    let on_host = init(&host)?;
+    let on_device = init(device)?;
+    Checkpoint::new(&serde_json::Value::Null, Position::default())
+        .with_module(MODEL_GROUP, &on_host)
+        .load_module(MODEL_GROUP, on_device)
 }
 
 /// Options of one `train` call.
@@ -103,16 +119,22 @@ fn augment(
 
 /// Trains (or resumes) the experiment; evaluates at the end unless told not to.
 pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome> {
+    let choice = cfg.device_choice(None);
+    let plain = crate::device::open(choice)?;
     let ds = Dataset::open(&cfg.data.root)
         .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
     let run = cfg.run_dir();
     std::fs::create_dir_all(&run).with_context(|| format!("creating {}", run.display()))?;
-    let config_json = serde_json::to_value(cfg)?;
+    // The checkpoint key leaves the device out: a run may resume on another device.
+    let config_json = cfg.key_json()?;
     hyperdet_data::atomic::write_atomic(
         &run.join("config.json"),
-        serde_json::to_string_pretty(&config_json)?.as_bytes(),
+        serde_json::to_string_pretty(cfg)?.as_bytes(),
     )?;
-    let device = Device::flex().autodiff();
+    if !opts.quiet {
+        eprintln!("device {}", crate::device::describe(choice, &plain));
+    }
+    let device = plain.autodiff();
     let mut model = init_model(cfg, &device)?;
     let classes = model.classes();
     let mut tokens = ds.split_keyframes(&cfg.data.train_split)?;
@@ -363,13 +385,14 @@ pub fn to_eval_box(token: &str, d: &Detection, global_from_ego: &Pose) -> EvalBo
     b
 }
 
-/// Runs a (validation-mode) model over frames in batches; detections per frame.
+/// Runs a (validation-mode) model over frames in batches, on the model's device; detections
+/// per frame.
 pub fn detect_samples(
     model: &DetectorNet,
     samples: &[DetSample],
     batch_size: usize,
 ) -> Result<Vec<Vec<Detection>>> {
-    let device = Device::flex();
+    let device = model_device(model);
     let mut out = Vec::with_capacity(samples.len());
     for chunk in samples.chunks(batch_size.max(1)) {
         let feats: Vec<Vec<PointFeatures>> = chunk.iter().map(DetSample::point_features).collect();
@@ -385,6 +408,16 @@ pub fn detect_samples(
         out.extend(d);
     }
     Ok(out)
+}
+
+/// The device a model's parameters live on (the CPU for a model without parameters).
+pub fn model_device(model: &DetectorNet) -> Device {
+    model
+        .devices()
+        .into_iter()
+        .next()
+        .map(Device::without_autodiff)
+        .unwrap_or_else(Device::flex)
 }
 
 /// Detects every keyframe of `split` into a submission.
@@ -416,7 +449,8 @@ pub fn detect_split(
     Ok(sub)
 }
 
-/// `hyperdet detect`: a checkpoint's model over a split, written as a submission.
+/// `hyperdet detect`: a checkpoint's model over a split, written as a submission, on the
+/// device `device` (else the config's `device`, else the CPU).
 pub fn detect_main(
     config: &Path,
     checkpoint: &Path,
@@ -424,16 +458,20 @@ pub fn detect_main(
     split: &str,
     out: &Path,
     evaluate: bool,
+    device: Option<DeviceChoice>,
 ) -> Result<Option<Summary>> {
     let mut cfg = ExperimentConfig::load(config)?;
     if let Some(d) = data {
         cfg.data.root = d.to_path_buf();
     }
+    let choice = cfg.device_choice(device);
+    let device = crate::device::open(choice)?;
     let ds = Dataset::open(&cfg.data.root)
         .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
     let ck = Checkpoint::read(checkpoint)?;
-    let model = init_model(&cfg, &Device::flex())?;
+    let model = init_model(&cfg, &device)?;
     let model = ck.load_module(MODEL_GROUP, model)?.valid();
+    eprintln!("device {}", crate::device::describe(choice, &device));
     let t0 = Instant::now();
     let sub = detect_split(&ds, &model, &cfg, split, false)?;
     eprintln!(

@@ -71,6 +71,63 @@ fn parse_whole(text: &str, source_name: &str) -> Result<ParsedSubmission, EvalEr
     })
 }
 
+/// The readers side by side, for the fuzz target `fuzz/fuzz_targets/submission.rs` (whose
+/// oracle is that they agree) and the tests: not an API.
+#[doc(hidden)]
+pub mod fuzzing {
+    use super::*;
+
+    /// A run of `results` members (`"token": [box, ...], ...`) as the hand-written reader
+    /// reads it (`None` where it declines) and as serde reads it, each as `Debug` text.
+    pub fn members(run: &str) -> (Option<String>, String) {
+        let serde = serde_reader::parse_members_serde(run);
+        (
+            fast::parse_members(run).map(|f| format!("{:?}", Some(f))),
+            format!("{serde:?}"),
+        )
+    }
+
+    /// A whole file as [`Submission::from_json_str`] reads it (the fast paths first) and as
+    /// serde alone reads it (one sequential parse; again with Python's literals mapped), each as
+    /// `Debug` text of the submission or the error.
+    pub fn whole(text: &str) -> (String, String) {
+        let ours = format!("{:?}", Submission::from_json_str(text, "fuzz"));
+        let parse = |t: &str| serde_json::from_str::<RawSubmission>(t);
+        let raw = match parse(text) {
+            Ok(r) => Ok(r),
+            Err(first) => match python_literals_to_json(text) {
+                Cow::Owned(s) => parse(&s),
+                Cow::Borrowed(_) => Err(first),
+            },
+        };
+        let serde = raw
+            .map_err(|e| EvalError::Json {
+                source_name: "fuzz".into(),
+                line: e.line(),
+                column: e.column(),
+                message: e.to_string(),
+            })
+            .and_then(|raw| {
+                let parsed = ParsedSubmission::from_raw(raw);
+                let mut results = EvalBoxes::new();
+                for c in parsed.results {
+                    let (token, boxes) = c?;
+                    if results.contains(&token) {
+                        return Err(EvalError::DuplicateSample {
+                            sample_token: token,
+                        });
+                    }
+                    results.add_boxes_vec(token, boxes);
+                }
+                Ok(Submission {
+                    meta: parsed.meta,
+                    results,
+                })
+            });
+        (ours, format!("{serde:?}"))
+    }
+}
+
 impl Submission {
     /// A submission with the given meta and no samples.
     pub fn new(meta: Meta) -> Self {

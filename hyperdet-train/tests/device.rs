@@ -1,0 +1,359 @@
+//! `--device` and the config's `device` key, through the binary and the library.
+//!
+//! Every build: a backend this binary was not built with is refused (exit code 2, one line naming
+//! the cargo feature to build with) by `train-det`, `detect` and `bench det`, whether the flag or
+//! the config asks for it; the flag wins over the config; an unknown device name is an error
+//! naming the key or the flag's values.
+//!
+//! With `--features wgpu` (CI runs it on Mesa's software Vulkan driver, llvmpipe): the detector
+//! starts from the same weights on wgpu as on the CPU (bit for bit), trains on wgpu with the
+//! CPU's losses (within a stated tolerance), a run checkpointed on the CPU resumes on wgpu, and
+//! `bench det --device wgpu` runs through the binary.
+
+use hyperdet_data::truckscenes::testkit::{TinySpec, write_tiny};
+use hyperdet_train::device::DeviceChoice;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn hyperdet(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hyperdet"))
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
+        .output()
+        .expect("runs")
+}
+
+/// The failure contract of `cli_errors.rs`: exit 2, one `error: ` line naming every needle.
+#[track_caller]
+fn fails(args: &[&str], needles: &[&str]) {
+    let o = hyperdet(args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {:?}, {err}", o.status);
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace"),
+        "{args:?}: {err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "{args:?}: not one line: {err}");
+    assert!(lines[0].starts_with("error: "), "{args:?}: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: stderr does not name {n:?}: {err}");
+    }
+}
+
+struct World {
+    _dir: tempfile::TempDir,
+    dir: PathBuf,
+    root: PathBuf,
+}
+
+fn tiny_world() -> World {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("tiny");
+    write_tiny(
+        &root,
+        &TinySpec {
+            scenes: 1,
+            keyframes_per_scene: 2,
+            ..TinySpec::default()
+        },
+    )
+    .unwrap();
+    World {
+        dir: dir.path().to_path_buf(),
+        root,
+        _dir: dir,
+    }
+}
+
+/// The smoke experiment config on `w`'s dataset, `extra` prepended (top-level keys).
+fn config(w: &World, name: &str, extra: &str) -> String {
+    let base = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/voxelnext_smoke.toml"),
+    )
+    .unwrap();
+    let text = format!(
+        "{extra}\n{}",
+        base.replace("root = \"data/smoke\"", &format!("root = {:?}", w.root))
+            .replace("val_split = \"mini_val\"", "val_split = \"train\"")
+            .replace(
+                "out_dir = \"runs\"",
+                &format!("out_dir = {:?}", w.dir.join("runs"))
+            )
+    );
+    let p = w.dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+fn not_built() -> Vec<DeviceChoice> {
+    [DeviceChoice::Wgpu, DeviceChoice::Cuda]
+        .into_iter()
+        .filter(|c| !c.compiled())
+        .collect()
+}
+
+#[test]
+fn a_backend_not_built_is_refused_by_every_command_naming_its_feature() {
+    let w = tiny_world();
+    let plain = config(&w, "plain.toml", "");
+    let sub = w.dir.join("sub.json");
+    let sub = sub.to_str().unwrap();
+    let ck = w.dir.join("missing.hdck");
+    let ck = ck.to_str().unwrap();
+    for c in not_built() {
+        let feature = format!("--features {}", c.feature().unwrap());
+        let in_config = config(&w, &format!("{c}.toml"), &format!("device = \"{c}\""));
+        for cfg in [&plain, &in_config] {
+            let flag: &[&str] = if *cfg == plain {
+                &["--device", c.name()]
+            } else {
+                &[]
+            };
+            for mut args in [
+                vec!["train-det", cfg, "--no-eval"],
+                vec!["bench", "det", cfg, "--frames", "1", "--reps", "1"],
+                // The device is opened before the dataset and the checkpoint are read.
+                vec![
+                    "detect",
+                    "--config",
+                    cfg,
+                    "--checkpoint",
+                    ck,
+                    "--out",
+                    sub,
+                    "--split",
+                    "mini_val",
+                ],
+            ] {
+                args.extend_from_slice(flag);
+                fails(&args, &[&format!("device {c}"), &feature]);
+            }
+        }
+    }
+}
+
+#[test]
+fn the_flag_wins_over_the_config_and_unknown_names_are_errors() {
+    let w = tiny_world();
+    // A config asking for a device, overridden on the command line by cpu: the command runs.
+    let asks = not_built().first().copied().unwrap_or(DeviceChoice::Cuda);
+    let cfg = config(&w, "asks.toml", &format!("device = \"{asks}\""));
+    let o = hyperdet(&[
+        "bench",
+        "det",
+        &cfg,
+        "--frames",
+        "1",
+        "--reps",
+        "1",
+        "--no-train",
+        "--device",
+        "cpu",
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(out.contains("device cpu (flex"), "{out}");
+    // Unknown names: in the config (the key is named) and on the command line (clap lists the
+    // values).
+    let bad = config(&w, "bad.toml", "device = \"gpu\"");
+    fails(
+        &["train-det", &bad],
+        &[&bad, "device \"gpu\": not a device (choose cpu, wgpu or cuda)"],
+    );
+    let plain = config(&w, "plain.toml", "");
+    let o = hyperdet(&["train-det", &plain, "--device", "gpu"]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("'gpu'") && err.contains("cpu, wgpu, cuda"), "{err}");
+}
+
+/// The device key is not part of the checkpoint key: the same config with another `device`
+/// resumes the same run.
+#[test]
+fn the_checkpoint_key_leaves_the_device_out() {
+    let w = tiny_world();
+    let a = hyperdet_train::det::ExperimentConfig::load(Path::new(&config(&w, "a.toml", "")))
+        .unwrap();
+    let b = hyperdet_train::det::ExperimentConfig::load(Path::new(&config(
+        &w,
+        "b.toml",
+        "device = \"wgpu\"",
+    )))
+    .unwrap();
+    assert_eq!(b.device, Some(DeviceChoice::Wgpu));
+    assert_eq!(a.key_json().unwrap(), b.key_json().unwrap());
+    // A config without the key serialises as before the key existed.
+    assert!(serde_json::to_value(&a).unwrap().get("device").is_none());
+    assert_eq!(serde_json::to_value(&b).unwrap()["device"], "wgpu");
+}
+
+#[cfg(feature = "wgpu")]
+mod wgpu {
+    use super::*;
+    use burn::tensor::Device;
+    use hyperdet_train::det::train::{TrainOptions, init_model, model_device, train};
+    use hyperdet_train::device::open;
+    use hyperdet_train::run::checkpoint::module_tensors;
+
+    fn smoke_world() -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("smoke");
+        let preset = hyperdet_data::synth::Preset::builtin("smoke").unwrap();
+        hyperdet_data::synth::generate(
+            &root,
+            &preset,
+            hyperdet_data::synth::OutputPolicy::default(),
+            &|_| {},
+        )
+        .unwrap();
+        (dir, root)
+    }
+
+    /// A small VoxelNeXt, 2 epochs of 2 batches on 4 keyframes, no augmentation.
+    fn small(root: &Path, out: &Path) -> hyperdet_train::det::ExperimentConfig {
+        let text = format!(
+            r#"
+name = "dev"
+out_dir = {out:?}
+[data]
+root = {root:?}
+train_split = "mini_train"
+val_split = "mini_val"
+input = "refined"
+max_train_frames = 4
+[model]
+arch = "voxelnext"
+backbone_channels = [16, 16, 32, 32, 32, 32]
+blocks_per_stage = 1
+head_channels = 32
+bn_momentum = 0.1
+class_groups = [["car"], ["truck"], ["pedestrian"]]
+[model.grid]
+range = [-51.2, -51.2, -3.0, 51.2, 51.2, 5.0]
+voxel_size = [0.4, 0.4, 0.25]
+[train]
+epochs = 2
+batch_size = 2
+lr = 3e-3
+seed = 3
+checkpoint_every = 1
+"#
+        );
+        hyperdet_train::det::ExperimentConfig::from_toml(&text, "small").unwrap()
+    }
+
+    fn bits(v: &[Vec<f32>]) -> Vec<Vec<u32>> {
+        v.iter()
+            .map(|t| t.iter().map(|x| x.to_bits()).collect())
+            .collect()
+    }
+
+    #[test]
+    fn the_detector_starts_equal_and_trains_like_the_cpu_on_wgpu() {
+        let (dir, root) = smoke_world();
+        let gpu = open(DeviceChoice::Wgpu).expect("a wgpu adapter (llvmpipe in CI)");
+        assert_ne!(gpu, Device::flex());
+        eprintln!(
+            "{}",
+            hyperdet_train::device::describe(DeviceChoice::Wgpu, &gpu)
+        );
+        let mut cfg = small(&root, &dir.path().join("cpu"));
+        // The same initial weights, bit for bit, on both devices, and the model lives on wgpu.
+        let on_cpu = init_model(&cfg, &Device::flex()).unwrap();
+        let on_gpu = init_model(&cfg, &gpu.clone().autodiff()).unwrap();
+        assert_eq!(model_device(&on_gpu), gpu);
+        let t = |m| -> Vec<Vec<f32>> { module_tensors(m).into_iter().map(|f| f.data).collect() };
+        assert_eq!(bits(&t(&on_cpu)), bits(&t(&on_gpu)));
+
+        let opts = TrainOptions {
+            quiet: true,
+            no_eval: false,
+            ..Default::default()
+        };
+        let cpu = train(&cfg, &opts).unwrap();
+        cfg.out_dir = dir.path().join("gpu");
+        cfg.device = Some(DeviceChoice::Wgpu);
+        let t0 = std::time::Instant::now();
+        let wg = train(&cfg, &opts).unwrap();
+        eprintln!(
+            "wgpu: {} steps + eval in {:.1} s",
+            wg.steps,
+            t0.elapsed().as_secs_f64()
+        );
+        assert_eq!(cpu.steps, 4);
+        assert_eq!(wg.steps, 4);
+        // Losses: the first step sees the same weights, later steps weights that differ by
+        // the kernels' rounding, amplified by Adam's normalisation.
+        let mut worst = 0.0f64;
+        for (i, (a, b)) in cpu.losses.iter().zip(&wg.losses).enumerate() {
+            let rel = (a.1 - b.1).abs() / a.1.abs().max(1e-6);
+            eprintln!("step {i}: cpu {:.6} wgpu {:.6} rel {rel:.2e}", a.1, b.1);
+            assert!(rel < [1e-4, 1e-3, 1e-2, 1e-2][i], "step {i}: {rel}");
+            worst = worst.max(rel);
+        }
+        assert_eq!(cpu.losses.len(), wg.losses.len());
+        let mut max_w = 0.0f32;
+        for (a, b) in cpu.final_tensors.iter().zip(&wg.final_tensors) {
+            for (x, y) in a.iter().zip(b) {
+                max_w = max_w.max((x - y).abs());
+            }
+        }
+        eprintln!("worst loss rel {worst:.2e}, max final weight difference {max_w:.2e}");
+        // 4 Adam steps of lr <= 3e-3 move a weight by at most ~1.2e-2 on either device.
+        assert!(max_w < 2e-2, "{max_w}");
+        // Evaluation on wgpu ran (detection, decode and scoring).
+        assert!(wg.summary.is_some());
+    }
+
+    /// A run checkpointed on the CPU resumes on wgpu (the device is not in the key).
+    #[test]
+    fn a_cpu_checkpoint_resumes_on_wgpu() {
+        let (dir, root) = smoke_world();
+        let mut cfg = small(&root, &dir.path().join("runs"));
+        let part = train(
+            &cfg,
+            &TrainOptions {
+                resume: true,
+                stop_after_steps: Some(2),
+                no_eval: true,
+                quiet: true,
+            },
+        )
+        .unwrap();
+        assert_eq!(part.steps, 2);
+        cfg.device = Some(DeviceChoice::Wgpu);
+        let rest = train(
+            &cfg,
+            &TrainOptions {
+                resume: true,
+                no_eval: true,
+                quiet: true,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(rest.steps, 4);
+        assert_eq!(rest.losses.first().map(|l| l.0), Some(2));
+    }
+
+    #[test]
+    fn bench_det_runs_on_wgpu_through_the_binary() {
+        let w = tiny_world();
+        let cfg = config(&w, "wgpu.toml", "device = \"wgpu\"");
+        let o = hyperdet(&["bench", "det", &cfg, "--frames", "1", "--reps", "1"]);
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(out.contains("device wgpu"), "{out}");
+        assert!(out.contains("training step (batch 2"), "{out}");
+    }
+}
