@@ -206,6 +206,10 @@ pub enum CacheError {
         source: ContainerError,
         rebuild: String,
     },
+    #[error(
+        "cache {dir}: keyframe token {token:?} is not a plain file name (its entry would lie outside the cache)"
+    )]
+    BadToken { dir: PathBuf, token: String },
     #[error("cache entry {path}: {reason}; rebuild the cache with `{rebuild}`")]
     ForeignEntry {
         path: PathBuf,
@@ -280,6 +284,24 @@ fn key_part<K: Serialize>(key: &K, fields: Option<&[&str]>) -> serde_json::Value
     }
 }
 
+/// Whether `token` names a file inside the cache directory: non-empty, not `.` or `..`, no
+/// path separator or NUL (the datasets' tokens are hex strings; a manifest or dataset naming
+/// `../x` must not make the cache read or write outside its directory).
+fn plain_token(token: &str) -> bool {
+    !token.is_empty() && token != "." && token != ".." && !token.contains(['/', '\\', '\0'])
+}
+
+fn check_token(dir: &Path, token: &str) -> Result<(), CacheError> {
+    if plain_token(token) {
+        Ok(())
+    } else {
+        Err(CacheError::BadToken {
+            dir: dir.to_path_buf(),
+            token: token.to_string(),
+        })
+    }
+}
+
 impl<K: CacheKey> Cache<K> {
     /// The manifest file of a cache directory.
     pub fn manifest_path(dir: &Path) -> PathBuf {
@@ -340,6 +362,11 @@ impl<K: CacheKey> Cache<K> {
         let m: Manifest<K> = serde_json::from_value(head).map_err(|e| bad(e.to_string()))?;
         if m.key_hash != key_hash(&m.key) {
             return Err(bad("key hash does not match its key".into()));
+        }
+        if let Some(t) = m.keyframes.iter().find(|t| !plain_token(t)) {
+            return Err(bad(format!(
+                "keyframe {t:?} is not a plain file name (its entry would lie outside the cache)"
+            )));
         }
         Ok(m)
     }
@@ -402,6 +429,9 @@ impl<K: CacheKey> Cache<K> {
         split: Option<&str>,
         keyframes: &[&str],
     ) -> Result<(Self, Previous), CacheError> {
+        for t in keyframes {
+            check_token(dir, t)?;
+        }
         std::fs::create_dir_all(dir).map_err(|source| CacheError::Io {
             path: dir.to_path_buf(),
             source,
@@ -462,6 +492,7 @@ impl<K: CacheKey> Cache<K> {
         cloud: &HyperCloud,
         info: &K::Entry,
     ) -> Result<(), CacheError> {
+        check_token(&self.dir, sample_token)?;
         let meta = EntryMeta {
             kind: K::KIND.to_string(),
             key_hash: self.manifest.key_hash.clone(),
@@ -484,6 +515,7 @@ impl<K: CacheKey> Cache<K> {
     /// Reads and checks the entry of `sample_token`: a missing, truncated or corrupt file, or
     /// one of another kind, key or keyframe, is an error naming the file.
     pub fn read(&self, sample_token: &str) -> Result<(HyperCloud, K::Entry), CacheError> {
+        check_token(&self.dir, sample_token)?;
         let path = Self::entry_path(&self.dir, sample_token);
         let rebuild = || self.manifest.key.rebuild_command(&self.dir);
         let (cloud, meta) = cloud_file::read(&path).map_err(|source| CacheError::BadEntry {
@@ -665,5 +697,41 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("manifest.json"), "{e}");
+    }
+
+    /// Found while writing the `cloud_cache` fuzz target (not a crash, so not something the
+    /// fuzzer reports): a manifest (or a dataset) naming a keyframe `../x` made the cache read
+    /// and verify (and a builder write) `<dir>/../x.hdcl`, outside the cache. Such tokens are
+    /// now errors naming them, and nothing outside is touched.
+    #[test]
+    fn tokens_that_leave_the_directory_are_errors() {
+        let d = tempfile::tempdir().unwrap();
+        let dir = d.path().join("cache");
+        built(&dir, &key(0.5));
+        let outside = d.path().join("x.hdcl");
+        std::fs::copy(RefineCache::entry_path(&dir, "a"), &outside).unwrap();
+        let manifest = RefineCache::manifest_path(&dir);
+        let text = std::fs::read_to_string(&manifest).unwrap();
+        for bad in ["../x", "..", "a/b", "a\\b", ""] {
+            let crafted = text.replace("\"b\"", &serde_json::to_string(bad).unwrap());
+            std::fs::write(&manifest, &crafted).unwrap();
+            let e = RefineCache::open(&dir, &key(0.5)).unwrap_err();
+            assert!(matches!(e, CacheError::BadManifest { .. }), "{bad:?}: {e}");
+            let msg = e.to_string();
+            assert!(msg.contains("manifest.json") && msg.contains("not a plain file name"), "{msg}");
+        }
+        std::fs::write(&manifest, &text).unwrap();
+        let c = RefineCache::open(&dir, &key(0.5)).unwrap();
+        for bad in ["../x", "a/../../x", ".."] {
+            assert!(matches!(c.read(bad), Err(CacheError::BadToken { .. })), "{bad}");
+            assert!(matches!(
+                c.write(bad, &cloud(), &entry()),
+                Err(CacheError::BadToken { .. })
+            ));
+        }
+        let e = RefineCache::create(&d.path().join("new"), &key(0.5), None, &["a", "../x"])
+            .unwrap_err();
+        assert!(e.to_string().contains("\"../x\""), "{e}");
+        assert!(!d.path().join("new").exists());
     }
 }

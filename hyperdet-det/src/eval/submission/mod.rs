@@ -78,9 +78,10 @@ pub mod fuzzing {
     use super::*;
 
     /// A run of `results` members (`"token": [box, ...], ...`) as the hand-written reader
-    /// reads it (`None` where it declines) and as serde reads it, each as `Debug` text.
+    /// reads it (`None` where it declines) and as serde reads it after Python's `NaN` /
+    /// `Infinity` literals are mapped (as a whole-file parse does), each as `Debug` text.
     pub fn members(run: &str) -> (Option<String>, String) {
-        let serde = serde_reader::parse_members_serde(run);
+        let serde = serde_reader::parse_members_serde(&python_literals_to_json(run));
         (
             fast::parse_members(run).map(|f| format!("{:?}", Some(f))),
             format!("{serde:?}"),
@@ -91,7 +92,7 @@ pub mod fuzzing {
     /// serde alone reads it (one sequential parse; again with Python's literals mapped), each as
     /// `Debug` text of the submission or the error.
     pub fn whole(text: &str) -> (String, String) {
-        let ours = format!("{:?}", Submission::from_json_str(text, "fuzz"));
+        let ours = Submission::from_json_str(text, "fuzz");
         let parse = |t: &str| serde_json::from_str::<RawSubmission>(t);
         let raw = match parse(text) {
             Ok(r) => Ok(r),
@@ -124,7 +125,22 @@ pub mod fuzzing {
                     results,
                 })
             });
-        (ours, format!("{serde:?}"))
+        (canonical(&ours), canonical(&serde))
+    }
+
+    /// A reading as text: the meta, then each sample's token and boxes in file order (not the
+    /// token index, a hash map whose `Debug` order varies), or the error.
+    fn canonical(r: &Result<Submission, EvalError>) -> String {
+        match r {
+            Ok(s) => {
+                let mut out = format!("{:?}\n", s.meta);
+                for (token, boxes) in s.results.iter() {
+                    let _ = writeln!(out, "{token:?}: {boxes:?}");
+                }
+                out
+            }
+            Err(e) => format!("error: {e:?}"),
+        }
     }
 }
 

@@ -5,7 +5,9 @@
 //! those of a plain sequential parse.
 
 use super::fast;
-use super::serde_reader::{Converted, ParsedSubmission, RawSubmission, parse_members_serde};
+use super::serde_reader::{
+    Converted, ParsedSubmission, RawSubmission, is_json_ws, parse_members_serde,
+};
 use rayon::prelude::*;
 
 /// Files below this size are read as one run.
@@ -26,7 +28,7 @@ pub(super) fn parse_in_parallel(text: &str) -> Option<ParsedSubmission> {
     let threads = rayon::current_num_threads();
     let b = text.as_bytes();
     let skip_ws = |mut i: usize| {
-        while i < b.len() && b[i].is_ascii_whitespace() {
+        while i < b.len() && is_json_ws(b[i]) {
             i += 1;
         }
         i
@@ -40,7 +42,14 @@ pub(super) fn parse_in_parallel(text: &str) -> Option<ParsedSubmission> {
     if b.get(open) != Some(&b'{') {
         return None;
     }
-    let outer = text.trim_end().strip_suffix('}')?.trim_end();
+    // JSON's whitespace only (space, tab, LF, CR): `str::trim_end` and `is_ascii_whitespace`
+    // also take a form feed, which let this path accept files serde refuses (found by the
+    // `submission` fuzz target).
+    let json_ws = |c: char| c.is_ascii() && is_json_ws(c as u8);
+    let outer = text
+        .trim_end_matches(json_ws)
+        .strip_suffix('}')?
+        .trim_end_matches(json_ws);
     let close = outer.len().checked_sub(1)?;
     if b.get(close) != Some(&b'}') || close <= open {
         return None;
@@ -57,13 +66,13 @@ pub(super) fn parse_in_parallel(text: &str) -> Option<ParsedSubmission> {
         let mut i = from;
         while let Some(k) = bb[i..].iter().position(|&c| c == b']') {
             let j = i + k;
-            let before = bb[..j].iter().rposition(|c| !c.is_ascii_whitespace());
-            let comma = (j + 1..bb.len()).find(|&m| !bb[m].is_ascii_whitespace());
+            let before = bb[..j].iter().rposition(|&c| !is_json_ws(c));
+            let comma = (j + 1..bb.len()).find(|&m| !is_json_ws(bb[m]));
             if let (Some(p), Some(c)) = (before, comma)
                 && matches!(bb[p], b'}' | b'[')
                 && bb[c] == b','
                 && (c + 1..bb.len())
-                    .find(|&m| !bb[m].is_ascii_whitespace())
+                    .find(|&m| !is_json_ws(bb[m]))
                     .is_some_and(|m| bb[m] == b'"')
             {
                 return Some(c);

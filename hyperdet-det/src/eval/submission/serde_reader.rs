@@ -218,7 +218,7 @@ impl ParsedSubmission {
 }
 
 /// JSON's insignificant whitespace (RFC 8259; serde_json's set).
-fn is_json_ws(c: u8) -> bool {
+pub(super) fn is_json_ws(c: u8) -> bool {
     matches!(c, b' ' | b'\n' | b'\t' | b'\r')
 }
 

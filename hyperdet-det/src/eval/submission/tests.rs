@@ -459,3 +459,52 @@ fn fast_reader_equals_serde_reader() {
         }
     }
 }
+
+/// Found by the `submission` fuzz target: a form feed (or another character that Rust's
+/// `trim_end` / `is_ascii_whitespace` take for whitespace but JSON does not) before the closing
+/// braces, or around `"results":`, made the fast path accept a file that serde, and the
+/// devkit's `json.load`, refuse. Each is now the serde error; with JSON whitespace in the same
+/// places the file reads.
+#[test]
+fn non_json_whitespace_around_results_is_refused_like_serde() {
+    let meta = "{\"meta\": {\"use_radar\": true}, ";
+    let body = "{\"a\": []}";
+    for ws in ["\u{c}", "\u{b}", "\u{a0}", "\u{2028}", "\r\r\u{c}\r"] {
+        for text in [
+            format!("{meta}\"results\": {body}{ws}}}"),
+            format!("{meta}\"results\": {body}}}{ws}"),
+            format!("{meta}\"results\"{ws}: {body}}}"),
+            format!("{meta}\"results\":{ws}{body}}}"),
+        ] {
+            let (ours, serde) = fuzzing::whole(&text);
+            assert_eq!(ours, serde, "{text:?}");
+            assert!(
+                matches!(
+                    Submission::from_json_str(&text, "t"),
+                    Err(EvalError::Json { .. })
+                ),
+                "{text:?}"
+            );
+            let json_ws = text.replace(ws, " \t\r\n");
+            let s = Submission::from_json_str(&json_ws, "t").unwrap();
+            assert!(s.results.contains("a"), "{json_ws:?}");
+            let (ours, serde) = fuzzing::whole(&json_ws);
+            assert_eq!(ours, serde);
+        }
+    }
+}
+
+/// The fuzz target's oracle itself: on NaN runs (mapped for serde as a whole-file parse maps
+/// them) and on samples whose token index is a hash map, equal readings compare equal.
+#[test]
+fn the_fuzz_oracle_compares_readings_not_hash_map_order() {
+    let bx = "{\"sample_token\": \"t\", \"translation\": [1, 2, 3], \"size\": [1, 1, 1], \
+              \"rotation\": [1, 0, 0, 0], \"velocity\": [NaN, 0.5], \"detection_name\": \"car\"}";
+    let run = format!("\"t\": [{bx}], \"u\": [], \"v\": []");
+    let (fast, serde) = fuzzing::members(&run);
+    assert_eq!(fast.expect("the fast reader answers"), serde);
+    let text = format!("{{\"meta\": {{\"use_radar\": true}}, \"results\": {{{run}}}}}");
+    let (ours, serde) = fuzzing::whole(&text);
+    assert_eq!(ours, serde);
+    assert!(ours.contains("\"v\": []"), "{ours}");
+}
