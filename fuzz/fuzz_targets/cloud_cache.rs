@@ -75,12 +75,7 @@ fuzz_target!(|data: &[u8]| {
     let Ok(cache) = Cache::open(dir, &key) else {
         return;
     };
-    if let Some(t) = cache
-        .manifest()
-        .keyframes
-        .iter()
-        .find(|t| plain_name(t))
-    {
+    if let Some(t) = cache.manifest().keyframes.iter().find(|t| plain_name(t)) {
         std::fs::write(RefineCache::entry_path(dir, t), entry).expect("write entry");
     }
     for t in cache.manifest().keyframes.iter().filter(|t| plain_name(t)) {

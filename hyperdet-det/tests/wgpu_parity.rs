@@ -148,10 +148,7 @@ fn sparse_block(case: &SparseCase, device: &Device, f: Formulation) -> Vec<Vec<f
     if device.is_autodiff() {
         let [m, c] = out.dims();
         assert!(case.r.len() >= m * c);
-        let r = Tensor::<2>::from_data(
-            TensorData::new(case.r[..m * c].to_vec(), [m, c]),
-            device,
-        );
+        let r = Tensor::<2>::from_data(TensorData::new(case.r[..m * c].to_vec(), [m, c]), device);
         let grads = (out * r).sum().backward();
         got.push(host(x.grad(&grads).unwrap()));
         got.push(host(w1.grad(&grads).unwrap()));
@@ -169,13 +166,25 @@ fn sparse_block_forward_and_backward_agree_with_the_cpu() {
     let n = sites.len();
     let case = SparseCase {
         x: rnd(n * CIN, &mut rng),
-        w1: rnd(27 * CIN * C1, &mut rng).iter().map(|v| v * 0.3).collect(),
-        w2: rnd(27 * C1 * C2, &mut rng).iter().map(|v| v * 0.3).collect(),
+        w1: rnd(27 * CIN * C1, &mut rng)
+            .iter()
+            .map(|v| v * 0.3)
+            .collect(),
+        w2: rnd(27 * C1 * C2, &mut rng)
+            .iter()
+            .map(|v| v * 0.3)
+            .collect(),
         b2: rnd(C2, &mut rng),
         r: rnd(n * 8 * C2, &mut rng),
         sites,
     };
-    let names = ["output", "d x", "d w1 (regular)", "d w2 (submanifold)", "d b2"];
+    let names = [
+        "output",
+        "d x",
+        "d w1 (regular)",
+        "d w2 (submanifold)",
+        "d b2",
+    ];
     // The CPU reference: the training path (host rule-book operation on Flex autodiff).
     let cpu = sparse_block(&case, &Device::flex().autodiff(), Formulation::RuleBook);
     // Inference path on wgpu (no autodiff) and every formulation's training path.
@@ -226,7 +235,10 @@ struct Grads<'a>(&'a Gradients, Vec<Vec<f32>>);
 
 impl ModuleVisitor for Grads<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let g = param.val().grad(self.0).expect("every parameter has a gradient");
+        let g = param
+            .val()
+            .grad(self.0)
+            .expect("every parameter has a gradient");
         self.1.push(host(g));
     }
 }
@@ -246,12 +258,17 @@ fn unet_forward_and_backward_agree_with_the_cpu() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let (b, res) = (2, 16);
     let x = rnd(b * res * res, &mut rng);
-    let c: Vec<f32> = rnd(b * res * res, &mut rng).iter().map(|v| v.signum()).collect();
+    let c: Vec<f32> = rnd(b * res * res, &mut rng)
+        .iter()
+        .map(|v| v.signum())
+        .collect();
     let noise = rnd(b, &mut rng);
     let r = rnd(b * res * res, &mut rng);
     let run = |device: &Device| {
         let net = net.clone().map(&mut CopyTo(device));
-        let t4 = |v: &Vec<f32>| Tensor::<4>::from_data(TensorData::new(v.clone(), [b, 1, res, res]), device);
+        let t4 = |v: &Vec<f32>| {
+            Tensor::<4>::from_data(TensorData::new(v.clone(), [b, 1, res, res]), device)
+        };
         let xt = t4(&x).require_grad();
         let out = net
             .forward_net(

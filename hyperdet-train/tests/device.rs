@@ -38,7 +38,10 @@ fn fails(args: &[&str], needles: &[&str]) {
     assert_eq!(lines.len(), 1, "{args:?}: not one line: {err}");
     assert!(lines[0].starts_with("error: "), "{args:?}: {err}");
     for n in needles {
-        assert!(err.contains(n), "{args:?}: stderr does not name {n:?}: {err}");
+        assert!(
+            err.contains(n),
+            "{args:?}: stderr does not name {n:?}: {err}"
+        );
     }
 }
 
@@ -153,24 +156,26 @@ fn the_flag_wins_over_the_config_and_unknown_names_are_errors() {
         "cpu",
     ]);
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(out.contains("device cpu (flex"), "{out}");
     // Unknown names: in the config (the key is named) and on the command line (clap lists the
     // values).
     let bad = config(&w, "bad.toml", "device = \"gpu\"");
     fails(
         &["train-det", &bad],
-        &[&bad, "device \"gpu\": not a device (choose cpu, wgpu or cuda)"],
+        &[
+            &bad,
+            "device \"gpu\": not a device (choose cpu, wgpu or cuda)",
+        ],
     );
     let plain = config(&w, "plain.toml", "");
     let o = hyperdet(&["train-det", &plain, "--device", "gpu"]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("'gpu'") && err.contains("cpu, wgpu, cuda"), "{err}");
+    assert!(
+        err.contains("'gpu'") && err.contains("cpu, wgpu, cuda"),
+        "{err}"
+    );
 }
 
 /// The device key is not part of the checkpoint key: the same config with another `device`
@@ -178,8 +183,8 @@ fn the_flag_wins_over_the_config_and_unknown_names_are_errors() {
 #[test]
 fn the_checkpoint_key_leaves_the_device_out() {
     let w = tiny_world();
-    let a = hyperdet_train::det::ExperimentConfig::load(Path::new(&config(&w, "a.toml", "")))
-        .unwrap();
+    let a =
+        hyperdet_train::det::ExperimentConfig::load(Path::new(&config(&w, "a.toml", ""))).unwrap();
     let b = hyperdet_train::det::ExperimentConfig::load(Path::new(&config(
         &w,
         "b.toml",
@@ -348,11 +353,7 @@ checkpoint_every = 1
         let cfg = config(&w, "wgpu.toml", "device = \"wgpu\"");
         let o = hyperdet(&["bench", "det", &cfg, "--frames", "1", "--reps", "1"]);
         let out = String::from_utf8_lossy(&o.stdout);
-        assert!(
-            o.status.success(),
-            "{}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         assert!(out.contains("device wgpu"), "{out}");
         assert!(out.contains("training step (batch 2"), "{out}");
     }

@@ -718,12 +718,18 @@ mod tests {
             let e = RefineCache::open(&dir, &key(0.5)).unwrap_err();
             assert!(matches!(e, CacheError::BadManifest { .. }), "{bad:?}: {e}");
             let msg = e.to_string();
-            assert!(msg.contains("manifest.json") && msg.contains("not a plain file name"), "{msg}");
+            assert!(
+                msg.contains("manifest.json") && msg.contains("not a plain file name"),
+                "{msg}"
+            );
         }
         std::fs::write(&manifest, &text).unwrap();
         let c = RefineCache::open(&dir, &key(0.5)).unwrap();
         for bad in ["../x", "a/../../x", ".."] {
-            assert!(matches!(c.read(bad), Err(CacheError::BadToken { .. })), "{bad}");
+            assert!(
+                matches!(c.read(bad), Err(CacheError::BadToken { .. })),
+                "{bad}"
+            );
             assert!(matches!(
                 c.write(bad, &cloud(), &entry()),
                 Err(CacheError::BadToken { .. })
