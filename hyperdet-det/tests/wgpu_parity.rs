@@ -187,9 +187,16 @@ fn sparse_block_forward_and_backward_agree_with_the_cpu() {
     ];
     // The CPU reference: the training path (host rule-book operation on Flex autodiff).
     let cpu = sparse_block(&case, &Device::flex().autodiff(), Formulation::RuleBook);
-    // Inference path on wgpu (no autodiff) and every formulation's training path.
+    // Inference path (no autodiff: the batch norm uses its running statistics) against the
+    // CPU's host forward, then every formulation's training path.
+    let cpu_plain = sparse_block(&case, &Device::flex(), Formulation::RuleBook);
     let plain = sparse_block(&case, &gpu, Formulation::RuleBook);
-    agree("sparse inference output", &plain[0], &cpu[0], FORWARD_TOL);
+    agree(
+        "sparse inference output",
+        &plain[0],
+        &cpu_plain[0],
+        FORWARD_TOL,
+    );
     for f in [
         Formulation::RuleBook,
         Formulation::RuleBookOps,
