@@ -11,9 +11,11 @@
 //! - [`generator`]: `hyperdet train-gen` / `enhance`, the generative foreground enhancement;
 //! - [`det`]: `hyperdet train-det` / `detect` / `bench det`, detector training and inference;
 //! - [`infer`]: `hyperdet infer`, the deployed radar-only pipeline with per-stage latency;
-//! - [`eval_cmd`]: `hyperdet eval`, scoring a submission.
+//! - [`eval_cmd`]: `hyperdet eval`, scoring a submission;
+//! - [`device`]: `--device cpu|wgpu|cuda`, the one place a backend is picked.
 
 pub mod det;
+pub mod device;
 pub mod eval_cmd;
 pub mod generator;
 pub mod infer;
