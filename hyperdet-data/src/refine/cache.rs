@@ -442,16 +442,21 @@ impl<K: CacheKey> Cache<K> {
             Err(CacheError::NoManifest { .. }) => Previous::None,
             Err(e) => Previous::Replaced(e.to_string()),
             Ok(m) if m.key_hash == hash => {
-                if m.complete {
-                    let have: HashSet<&String> = listed.iter().collect();
-                    let extra: Vec<String> = m
-                        .keyframes
-                        .iter()
-                        .filter(|k| !have.contains(k))
-                        .cloned()
-                        .collect();
-                    listed.extend(extra);
-                }
+                // Keyframes the previous build listed stay listed: all of them when it was
+                // finished, those whose entry reads back when it was interrupted (a build of
+                // other keyframes killed before `finish` must not unlist finished ones).
+                let complete = m.complete;
+                let previous = Self::from_manifest(dir, m);
+                let have: HashSet<&String> = listed.iter().collect();
+                let extra: Vec<String> = previous
+                    .manifest
+                    .keyframes
+                    .iter()
+                    .filter(|k| !have.contains(k))
+                    .filter(|k| complete || previous.read(k).is_ok())
+                    .cloned()
+                    .collect();
+                listed.extend(extra);
                 Previous::SameKey
             }
             Ok(m) => Previous::Replaced(format!(
@@ -697,6 +702,29 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("manifest.json"), "{e}");
+    }
+
+    /// A finished build of keyframes a, b, then a build of c killed before `finish`, then
+    /// the build of c again: a and b stay listed (their entries read back), c is added; an
+    /// interrupted build's listed keyframe whose entry is missing is not carried over.
+    #[test]
+    fn an_interrupted_build_of_other_keyframes_keeps_the_finished_ones_listed() {
+        let d = tempfile::tempdir().unwrap();
+        built(d.path(), &key(0.5));
+        {
+            let (c, _) = RefineCache::create(d.path(), &key(0.5), None, &["c", "z"]).unwrap();
+            c.write("c", &cloud(), &entry()).unwrap();
+            // killed here: "z" never written, no finish
+        }
+        let (mut c, p) = RefineCache::create(d.path(), &key(0.5), None, &["c"]).unwrap();
+        assert_eq!(p, Previous::SameKey);
+        c.finish().unwrap();
+        let c = RefineCache::open(d.path(), &key(0.5)).unwrap();
+        for k in ["a", "b", "c"] {
+            assert!(c.contains(k), "{k} unlisted");
+        }
+        assert!(!c.contains("z"), "a keyframe without an entry is listed");
+        assert_eq!(c.verify().unwrap(), 3);
     }
 
     /// Found while writing the `cloud_cache` fuzz target (not a crash, so not something the
