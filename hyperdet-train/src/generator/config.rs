@@ -271,6 +271,34 @@ impl GenTrain {
         }
     }
 
+    /// Checks every value; the error names the key (`train.<field>`).
+    pub fn check(&self) -> Result<()> {
+        let t = self;
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if t.steps == 0 || t.batch_size == 0 {
+            bail!("train.steps and train.batch_size must be positive");
+        }
+        if !pos(t.lr) || !pos(t.div_factor) || !pos(t.grad_clip) {
+            bail!("train.lr, train.div_factor and train.grad_clip must be positive");
+        }
+        if !(t.weight_decay.is_finite() && t.weight_decay >= 0.0) {
+            bail!("train.weight_decay must be finite and non-negative");
+        }
+        if !(t.pct_start > 0.0 && t.pct_start < 1.0) {
+            bail!("train.pct_start must be in (0, 1)");
+        }
+        if !(t.beta1 > 0.0 && t.beta1 < 1.0 && t.beta2 > 0.0 && t.beta2 < 1.0) {
+            bail!("train.beta1 and train.beta2 must be in (0, 1)");
+        }
+        if !(0.0..1.0).contains(&t.ema) {
+            bail!("train.ema must be in [0, 1), got {}", t.ema);
+        }
+        if t.checkpoint_every == 0 {
+            bail!("train.checkpoint_every must be positive");
+        }
+        Ok(())
+    }
+
     /// The EMA decay used after `step` optimiser steps.
     pub fn ema_at(&self, step: usize) -> f64 {
         self.ema.min((1.0 + step as f64) / (10.0 + step as f64))
@@ -394,28 +422,7 @@ impl GenConfig {
         if self.flow.steps < 1 {
             bail!("flow.steps must be at least 1");
         }
-        let t = &self.train;
-        if t.steps == 0 || t.batch_size == 0 {
-            bail!("train.steps and train.batch_size must be positive");
-        }
-        if !pos(t.lr) || !pos(t.div_factor) || !pos(t.grad_clip) {
-            bail!("train.lr, train.div_factor and train.grad_clip must be positive");
-        }
-        if !(t.weight_decay.is_finite() && t.weight_decay >= 0.0) {
-            bail!("train.weight_decay must be finite and non-negative");
-        }
-        if !(t.pct_start > 0.0 && t.pct_start < 1.0) {
-            bail!("train.pct_start must be in (0, 1)");
-        }
-        if !(t.beta1 > 0.0 && t.beta1 < 1.0 && t.beta2 > 0.0 && t.beta2 < 1.0) {
-            bail!("train.beta1 and train.beta2 must be in (0, 1)");
-        }
-        if !(0.0..1.0).contains(&t.ema) {
-            bail!("train.ema must be in [0, 1), got {}", t.ema);
-        }
-        if t.checkpoint_every == 0 {
-            bail!("train.checkpoint_every must be positive");
-        }
+        self.train.check()?;
         if self.sample.batch_size == 0 {
             bail!("sample.batch_size must be positive");
         }

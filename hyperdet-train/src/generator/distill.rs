@@ -117,21 +117,7 @@ impl DistillConfig {
         if !(0.0..1.0).contains(&self.consistency.ema) {
             bail!("consistency.ema must be in [0, 1)");
         }
-        let t = &self.train;
-        let pos = |v: f64| v.is_finite() && v > 0.0;
-        if t.steps == 0 || t.batch_size == 0 || t.checkpoint_every == 0 {
-            bail!("train.steps, train.batch_size and train.checkpoint_every must be positive");
-        }
-        if !pos(t.lr) || !pos(t.div_factor) || !pos(t.grad_clip) {
-            bail!("train.lr, train.div_factor and train.grad_clip must be positive");
-        }
-        if !(t.pct_start > 0.0 && t.pct_start < 1.0) {
-            bail!("train.pct_start must be in (0, 1)");
-        }
-        if !(t.beta1 > 0.0 && t.beta1 < 1.0 && t.beta2 > 0.0 && t.beta2 < 1.0) {
-            bail!("train.beta1 and train.beta2 must be in (0, 1)");
-        }
-        Ok(())
+        self.train.check()
     }
 }
 

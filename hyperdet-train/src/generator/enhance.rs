@@ -323,18 +323,15 @@ pub fn enhance(g: &Generator, opts: &EnhanceOptions) -> Result<EnhanceReport> {
     // Predictions are kept for the sweep only when asked to evaluate.
     let mut preds: Vec<Option<Vec<f32>>> = vec![None; frames.len()];
     let block = 3 * cfg.views.pixels();
+    // The predicted views of the keyframes `rows` (their measured points condition).
+    let predict_rows = |rows: &[usize]| -> Result<(Vec<f32>, usize)> {
+        let clouds: Vec<&HyperCloud> = rows.iter().map(|&i| &inputs[i]).collect();
+        let tokens: Vec<&str> = rows.iter().map(|&i| frames[i].token.as_str()).collect();
+        g.predict_from(condition_batch(&clouds, &cfg.views)?, &tokens, &device)
+    };
     for chunk in todo.chunks(cfg.sample.batch_size) {
-        let batch: Vec<GenFrame> = chunk
-            .iter()
-            .map(|&i| GenFrame {
-                token: frames[i].token.clone(),
-                cloud: inputs[i].clone(),
-                boxes: Vec::new(),
-            })
-            .collect();
-        let refs: Vec<&GenFrame> = batch.iter().collect();
         let ts = Instant::now();
-        let (pred, n) = g.predict(&refs, &device)?;
+        let (pred, n) = predict_rows(chunk)?;
         nfe = n;
         let t1 = Instant::now();
         let clouds: Vec<&HyperCloud> = chunk.iter().map(|&i| &inputs[i]).collect();
@@ -381,16 +378,7 @@ pub fn enhance(g: &Generator, opts: &EnhanceOptions) -> Result<EnhanceReport> {
             // The sweep needs every keyframe's prediction: sample those the cache held.
             let missing: Vec<usize> = (0..frames.len()).filter(|&i| preds[i].is_none()).collect();
             for chunk in missing.chunks(cfg.sample.batch_size) {
-                let batch: Vec<GenFrame> = chunk
-                    .iter()
-                    .map(|&i| GenFrame {
-                        token: frames[i].token.clone(),
-                        cloud: inputs[i].clone(),
-                        boxes: Vec::new(),
-                    })
-                    .collect();
-                let refs: Vec<&GenFrame> = batch.iter().collect();
-                let (pred, _) = g.predict(&refs, &device)?;
+                let (pred, _) = predict_rows(chunk)?;
                 for (j, &i) in chunk.iter().enumerate() {
                     preds[i] = Some(pred[j * block..(j + 1) * block].to_vec());
                 }
