@@ -5,6 +5,7 @@ use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, activation};
 
+use crate::sparse::norm::batch_norm_rows;
 use crate::sparse::{
     SparseBatchNorm, SparseBatchNormConfig, SparseConv, SparseConvConfig, SparseError, SparseTensor,
 };
@@ -229,7 +230,7 @@ impl RowHead {
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let h = activation::relu(self.bn.forward(self.hidden.forward(x)));
+        let h = activation::relu(batch_norm_rows(&self.bn, self.hidden.forward(x)));
         self.out.forward(h)
     }
 }

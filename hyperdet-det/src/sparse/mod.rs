@@ -22,6 +22,7 @@ mod grad;
 pub mod hash;
 mod host;
 pub mod norm;
+mod norm_host;
 pub mod rules;
 pub mod sites;
 pub mod tensor;

@@ -1,16 +1,17 @@
 //! Batch normalisation over the active sites of a sparse tensor (spconv backbones' `BatchNorm1d`
 //! on the feature matrix): statistics over the N rows, per channel.
 //!
-//! The layer is burn's [`BatchNorm`] applied to `[N, C]`, so train / eval follow burn: batch
+//! The layer is burn's [`BatchNorm`] applied to `[N, C]` (its parameters, record and train /
+//! eval rule; on the CPU backend computed on host buffers by [`super::norm_host`]): batch
 //! statistics (and running-stat updates) on an autodiff device with the layer in training
 //! mode, running statistics otherwise (after `Module::valid()`, or on a plain device). burn
 //! updates the running variance with the biased batch variance where PyTorch uses the unbiased
 //! one (a factor `N / (N - 1)`, negligible at thousands of sites).
 
 use burn::config::Config;
-use burn::module::Module;
+use burn::module::{Module, RunningState};
 use burn::nn::{BatchNorm, BatchNormConfig};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor, TensorData};
 
 use super::error::SparseError;
 use super::tensor::SparseTensor;
@@ -80,6 +81,60 @@ impl SparseBatchNorm {
         if input.is_empty() {
             return Ok(input);
         }
-        input.map_features(|f| self.norm.forward(f))
+        input.map_features(|f| batch_norm_rows(&self.norm, f))
     }
+}
+
+/// burn's [`BatchNorm::forward`] on `[N, C]` rows (batch statistics and a running-stat update on
+/// an autodiff device in training mode, running statistics otherwise), on host buffers on the
+/// CPU backend ([`super::norm_host`]), through burn's layer on any other device. The detectors'
+/// row heads use it too.
+pub fn batch_norm_rows(n: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
+    // burn's layer for other devices, and for no rows (whose statistics it defines).
+    if !super::conv::on_host(&x) || x.dims()[0] == 0 {
+        return n.forward(x);
+    }
+    let host = |t: Tensor<1>| t.into_data().try_into_vec::<f32>().ok();
+    if x.is_autodiff() && n.training.is_enabled() {
+        let Some((out, mean, var)) =
+            super::norm_host::batch_norm_train(&x, &n.gamma.val(), &n.beta.val(), n.epsilon)
+        else {
+            return n.forward(x);
+        };
+        // The running statistics exactly as burn's layer updates them.
+        let device = x.device();
+        let c = mean.len();
+        let stat = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [c]), &device);
+        let update = |running: &RunningState<Tensor<1>>, batch: Vec<f32>| {
+            let value = running
+                .value_sync()
+                .to_device(&device)
+                .mul_scalar(1.0 - n.momentum)
+                .add(stat(batch).mul_scalar(n.momentum));
+            running.update(value.detach());
+        };
+        update(&n.running_mean, mean);
+        update(&n.running_var, var);
+        return out;
+    }
+    if x.is_autodiff() {
+        return n.forward(x);
+    }
+    // Inference: the running statistics folded into a per-channel scale and shift, two
+    // broadcast ops (in place on a uniquely held input) instead of burn's five.
+    let (Some(gamma), Some(beta), Some(mean), Some(var)) = (
+        host(n.gamma.val()),
+        host(n.beta.val()),
+        host(n.running_mean.value()),
+        host(n.running_var.value()),
+    ) else {
+        return n.forward(x);
+    };
+    let (scale, shift) = super::norm_host::fold(&gamma, &beta, &mean, &var, n.epsilon);
+    let device = x.device();
+    let row = |v: Vec<f32>| {
+        let c = v.len();
+        Tensor::<2>::from_data(TensorData::new(v, [1, c]), &device)
+    };
+    x.mul(row(scale)).add(row(shift))
 }

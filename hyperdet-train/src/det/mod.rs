@@ -144,6 +144,11 @@ pub struct BenchDetArgs {
     pub device: Option<DeviceChoice>,
 }
 
+/// Process CPU time in ms (all threads); NaN where the clock is unavailable.
+fn cpu_ms() -> f64 {
+    crate::run::cputime::process_cpu_seconds().map_or(f64::NAN, |s| s * 1e3)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
@@ -179,6 +184,7 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
     let eval_model = model.valid();
     let mut voxelize_ms = Vec::new();
     let mut fwd_ms = Vec::new();
+    let mut fwd_cpu_ms = Vec::new();
     let mut decode_ms = Vec::new();
     let mut points = Vec::new();
     let mut voxels_n = Vec::new();
@@ -192,10 +198,12 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
             if v.is_empty() {
                 continue;
             }
+            let c1 = cpu_ms();
             let o = eval_model.forward(&v, &plain)?;
             // force the lazy outputs
             let d = hyperdet_det::model::decode::decode(&eval_model.config, &o);
             let t2 = Instant::now();
+            fwd_cpu_ms.push(cpu_ms() - c1);
             drop(d);
             voxelize_ms.push((t1 - t0).as_secs_f64() * 1e3);
             fwd_ms.push((t2 - t1).as_secs_f64() * 1e3);
@@ -215,13 +223,16 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
     let mut state = crate::run::optim::AdamState::default();
     let bs = cfg.train.batch_size;
     let mut step_ms = Vec::new();
+    let mut step_cpu_ms = Vec::new();
     for rep in 0..if a.no_train { 0 } else { a.reps.max(1) + 1 } {
         for chunk in samples.chunks(bs) {
             let t0 = Instant::now();
+            let c0 = cpu_ms();
             let (m, log) = train::train_step(tm, chunk, &mut state, &cfg, 1000, &ad)?;
             tm = m;
             if rep > 0 && log.is_some() {
                 step_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+                step_cpu_ms.push(cpu_ms() - c0);
             }
         }
     }
@@ -240,9 +251,10 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
         median(voxels_n)
     );
     println!(
-        "  voxelize {:.2} ms, forward + decode {:.1} ms per keyframe (median)",
+        "  voxelize {:.2} ms, forward + decode {:.1} ms per keyframe (median; process CPU {:.1} ms)",
         median(voxelize_ms),
-        median(fwd_ms)
+        median(fwd_ms),
+        median(fwd_cpu_ms)
     );
     println!(
         "  end to end (voxelize + forward + decode) {:.1} ms per keyframe (median)",
@@ -252,8 +264,9 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
         println!("  training step: not timed (--no-train)");
     } else {
         println!(
-            "  training step (batch {bs}, forward + loss + backward + optimiser) {:.0} ms (median)",
-            median(step_ms)
+            "  training step (batch {bs}, forward + loss + backward + optimiser) {:.0} ms (median; process CPU {:.0} ms)",
+            median(step_ms),
+            median(step_cpu_ms)
         );
     }
     Ok(())

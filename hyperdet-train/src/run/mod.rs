@@ -15,6 +15,7 @@
 //! User documentation: `docs/training.md`.
 
 pub mod checkpoint;
+pub mod cputime;
 pub mod ema;
 pub mod optim;
 pub mod progress;
