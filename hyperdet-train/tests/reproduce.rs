@@ -386,15 +386,37 @@ fn bad_experiments_and_run_directories_are_one_line_errors() {
         &[os("tables"), bad.clone().into_os_string()],
         &["parsing", "plan.json"],
     );
-    // A plan whose stage never finished: the table names the record and what to run.
+    // A plan whose stages never finished: not an error; the Table 1 row says pending, Table 2
+    // waits, and stderr says how many rows are pending and what resumes them.
     std::fs::write(
         bad.join("plan.json"),
-        r#"{"experiment":"x","source":"x.toml","stages":[],"base":{"table2":"quality-0"},"sweeps":[],"render":null}"#,
+        r#"{"experiment":"x","source":"x.toml","stages":[],"base":{"table1":[["voxelnext","refined","train-det-0"]],"table2":"quality-0"},"sweeps":[],"render":null}"#,
     )
     .unwrap();
+    let o = hyperdet()
+        .args([os("tables"), bad.clone().into_os_string()])
+        .output()
+        .unwrap();
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(o.status.success(), "{err}");
+    assert!(
+        out.contains("| voxelnext | refined | pending | pending |") && !out.contains("Table 2"),
+        "{out}"
+    );
+    assert!(
+        err.contains("1 row(s) pending") && err.contains("hyperdet reproduce"),
+        "{err}"
+    );
+    // A record that is there but unreadable is an error naming it.
+    let stage = d.path().join("stages").join("train-det-0");
+    std::fs::create_dir_all(&stage).unwrap();
+    std::fs::write(stage.join("done.json"), "{").unwrap();
     run(
         &[os("tables"), bad.clone().into_os_string()],
-        &["done.json", "hyperdet reproduce"],
+        &["parsing", "done.json"],
     );
     run(
         &[os("render"), bad.into_os_string()],

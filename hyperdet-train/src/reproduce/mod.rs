@@ -100,6 +100,10 @@ pub fn reproduce_main(a: &ReproduceArgs) -> Result<()> {
     if a.dry_run {
         return Ok(());
     }
+    // The plan first, so that `hyperdet tables` shows a run's finished rows while it runs (or
+    // after it was killed).
+    let out = run_dir(&p.work, &e.file.name);
+    write_plan(&out, &rec)?;
     let t0 = Instant::now();
     let mut summary: Vec<(String, bool, f64)> = Vec::new();
     for (i, st) in p.stages.iter().enumerate() {
@@ -124,12 +128,6 @@ pub fn reproduce_main(a: &ReproduceArgs) -> Result<()> {
             }
         }
     }
-    let out = run_dir(&p.work, &e.file.name);
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    hyperdet_data::atomic::write_atomic(
-        &out.join("plan.json"),
-        serde_json::to_string_pretty(&rec)?.as_bytes(),
-    )?;
     let md = render_outputs(&p.work, &rec, &out, !a.no_figures)?;
     println!("{md}");
     let ran = summary.iter().filter(|s| s.1).count();
@@ -152,6 +150,14 @@ pub fn reproduce_main(a: &ReproduceArgs) -> Result<()> {
     eprint!("{s}");
     hyperdet_data::atomic::write_atomic(&out.join("summary.txt"), s.as_bytes())?;
     Ok(())
+}
+
+/// Writes `<out>/plan.json`.
+fn write_plan(out: &Path, rec: &PlanRecord) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join("plan.json");
+    hyperdet_data::atomic::write_atomic(&path, serde_json::to_string_pretty(rec)?.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// Tables (and figures) of a plan into `out`; the tables' Markdown.
@@ -187,16 +193,47 @@ fn read_plan(run: &Path) -> Result<(PathBuf, PlanRecord)> {
 
 #[derive(clap::Args)]
 pub struct TablesArgs {
-    /// A run directory of `hyperdet reproduce` (`<work_dir>/<experiment name>`).
+    /// A run directory of `hyperdet reproduce` (`<work_dir>/<experiment name>`), or an
+    /// experiment file (planned as `reproduce` would plan it; nothing runs).
     pub run: PathBuf,
+    /// With an experiment file: its work dir (default: the file's `work_dir`).
+    #[arg(long)]
+    pub work_dir: Option<PathBuf>,
+    /// With an experiment file: a real dataset's root (as `reproduce --data`).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
 }
 
-/// `hyperdet tables`: re-renders the tables from stored results (nothing is recomputed).
+/// `hyperdet tables`: re-renders the tables from stored results (nothing is recomputed); rows
+/// whose stages have not finished yet say `pending`.
 pub fn tables_main(a: &TablesArgs) -> Result<()> {
-    let (work, rec) = read_plan(&a.run)?;
+    let (work, rec, out) = if a.run.is_file() {
+        let (e, p, rec) = plan_of(&ReproduceArgs {
+            experiment: a.run.clone(),
+            dry_run: true,
+            data: a.data.clone(),
+            work_dir: a.work_dir.clone(),
+            no_figures: true,
+            device: None,
+        })?;
+        let out = run_dir(&p.work, &e.file.name);
+        (p.work.clone(), rec, out)
+    } else {
+        if a.work_dir.is_some() || a.data.is_some() {
+            bail!("--work-dir and --data go with an experiment file, not a run directory");
+        }
+        let (work, rec) = read_plan(&a.run)?;
+        (work, rec, a.run.clone())
+    };
     let tables = tables::build_all(&work, &rec)?;
-    let md = tables::write_all(&a.run.join("tables"), &tables)?;
+    let md = tables::write_all(&out.join("tables"), &tables)?;
     println!("{md}");
+    let pending = tables::pending_rows(&tables);
+    if pending > 0 {
+        eprintln!(
+            "{pending} row(s) pending: their stages have not finished (hyperdet reproduce resumes them)"
+        );
+    }
     Ok(())
 }
 
@@ -255,6 +292,36 @@ mod tests {
 
     fn hashes(p: &Planner) -> BTreeSet<String> {
         p.stages.iter().map(|s| s.dir_name()).collect()
+    }
+
+    /// Tables of a run whose stages have not all finished: every unfinished row says pending
+    /// (no error), Table 2 waits for its stage, and a finished stage's row shows its result.
+    #[test]
+    fn unfinished_stages_give_pending_rows() {
+        let d = tempfile::tempdir().unwrap();
+        let e = Experiment::load(&smoke()).unwrap();
+        let mut pl = Planner::new(&d.path().join("work"), None);
+        let rec = pl.plan(&e, &smoke()).unwrap();
+        let none = tables::build_all(&pl.work, &rec).unwrap();
+        assert!(none.iter().all(|t| t.name != "table2"));
+        let t1 = none.iter().find(|t| t.name == "table1").unwrap();
+        assert_eq!(t1.rows.len(), 10);
+        // Table 1's ten rows, Table 3's three, the two runs of the recovery sweep.
+        assert_eq!(tables::pending_rows(&none), 10 + 3 + 2);
+        let (_, _, stage) = &rec.base.table1[0];
+        let dir = pl.work.join("stages").join(stage);
+        std::fs::create_dir_all(&dir).unwrap();
+        let record = serde_json::json!({"key": null, "result": {
+            "mean_ap": 0.25, "score": 0.5, "score_name": "NDS", "arch": "VoxelNeXt"}});
+        std::fs::write(exec::record_path(&dir), record.to_string()).unwrap();
+        let some = tables::build_all(&pl.work, &rec).unwrap();
+        assert_eq!(tables::pending_rows(&some), 10 + 3 + 2 - 1);
+        let md = some.iter().find(|t| t.name == "table1").unwrap().markdown();
+        assert!(md.contains("| 0.2500 | 0.5000 | NDS |"), "{md}");
+        // A record that cannot be read is an error, not a pending row.
+        std::fs::write(exec::record_path(&dir), "{not json").unwrap();
+        let err = tables::build_all(&pl.work, &rec).unwrap_err();
+        assert!(format!("{err:#}").contains("parsing"), "{err:#}");
     }
 
     #[test]

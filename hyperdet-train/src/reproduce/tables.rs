@@ -3,6 +3,19 @@
 //! `hyperdet tables <RUN_DIR>` calls [`render_all`] on what `reproduce` stored.
 
 use super::exec::read_result;
+
+/// What a table cell says while its stage has not finished.
+pub const PENDING: &str = "pending";
+
+/// A stage's result, `None` while it has not finished (no record yet); a record that cannot be
+/// read is an error.
+fn stage_result(work: &Path, stage: &str) -> Result<Option<Json>> {
+    let dir = work.join("stages").join(stage);
+    if !super::exec::record_path(&dir).exists() {
+        return Ok(None);
+    }
+    read_result(&dir).map(Some)
+}
 use super::experiment::{Input, SweepTable};
 use super::plan::{PlanRecord, Rows};
 use anyhow::{Context, Result};
@@ -211,7 +224,14 @@ fn table1(
         timing: false,
     };
     for (det, input, stage) in rows {
-        let r = read_result(&work.join("stages").join(stage))?;
+        let Some(r) = stage_result(work, stage)? else {
+            let mut row: Vec<Cell> = prefix.iter().map(|p| text(p.1.clone())).collect();
+            row.extend([text(det.clone()), text(input.heading())]);
+            row.extend([text(PENDING), text(PENDING), text("")]);
+            row.extend([num(None, 4), num(None, 4)]);
+            t.rows.push(row);
+            continue;
+        };
         let score_name = get(&r, "score_name")
             .and_then(Json::as_str)
             .unwrap_or("NDS")
@@ -243,8 +263,11 @@ const PAPER_TABLE2: [(&str, &str, f64, f64); 4] = [
     ("FG ratio", "fg_ratio", 0.0174, 0.0199),
 ];
 
-fn table2(work: &Path, stage: &str) -> Result<Table> {
-    let r = read_result(&work.join("stages").join(stage))?;
+/// Table 2, `None` while its stage has not finished.
+fn table2(work: &Path, stage: &str) -> Result<Option<Table>> {
+    let Some(r) = stage_result(work, stage)? else {
+        return Ok(None);
+    };
     let mut t = Table {
         name: "table2".into(),
         title: format!(
@@ -275,7 +298,7 @@ fn table2(work: &Path, stage: &str) -> Result<Table> {
             Cell::Num(p1, 4),
         ]);
     }
-    Ok(t)
+    Ok(Some(t))
 }
 
 /// One generator's Table 3 row from its enhance record.
@@ -372,7 +395,12 @@ fn table3(
             .collect()
     };
     for (k, (g, stage, row)) in rows.iter().enumerate() {
-        let r = read_result(&work.join("stages").join(stage))?;
+        let Some(r) = stage_result(work, stage)? else {
+            let mut cells = vec![text(g.heading().trim_start_matches("+ ")), text(PENDING)];
+            cells.extend((2..TABLE3_COLUMNS.len()).map(|_| num(None, 0)));
+            t.rows.push(pre(cells));
+            continue;
+        };
         let (gen_row, cond) = table3_row(&r, *g, *row);
         if with_condition
             && k == 0
@@ -396,7 +424,9 @@ fn runtime(work: &Path, rows: &Rows) -> Result<Option<Table>> {
         timing: true,
     };
     for (g, stage) in &rows.generators {
-        let r = read_result(&work.join("stages").join(stage))?;
+        let Some(r) = stage_result(work, stage)? else {
+            continue;
+        };
         let paper = match g {
             Input::Edm => Some(5009.0),
             Input::Student => Some(69.0),
@@ -415,7 +445,9 @@ fn runtime(work: &Path, rows: &Rows) -> Result<Option<Table>> {
         ]);
     }
     for (g, stage, _) in &rows.table3 {
-        let r = read_result(&work.join("stages").join(stage))?;
+        let Some(r) = stage_result(work, stage)? else {
+            continue;
+        };
         let split = get(&r, "eval_split")
             .and_then(Json::as_str)
             .unwrap_or("val")
@@ -430,8 +462,9 @@ fn runtime(work: &Path, rows: &Rows) -> Result<Option<Table>> {
             }
         }
     }
-    if let Some(stage) = &rows.runtime {
-        let r = read_result(&work.join("stages").join(stage))?;
+    if let Some(stage) = &rows.runtime
+        && let Some(r) = stage_result(work, stage)?
+    {
         let paper = |s: &str| match s {
             "generator" => Some(69.0),
             "detector" => Some(43.0),
@@ -484,7 +517,17 @@ fn slug(s: &str) -> String {
     out.trim_matches('-').chars().take(40).collect()
 }
 
-/// Every table of a plan, from the stored results.
+/// Rows of `tables` with a cell still pending.
+pub fn pending_rows(tables: &[Table]) -> usize {
+    tables
+        .iter()
+        .flat_map(|t| &t.rows)
+        .filter(|r| r.iter().any(|c| matches!(c, Cell::Text(s) if s == PENDING)))
+        .count()
+}
+
+/// Every table of a plan, from the stored results; rows whose stages have not finished say
+/// [`PENDING`] (Table 2 and the runtime rows are left out until theirs have).
 pub fn build_all(work: &Path, plan: &PlanRecord) -> Result<Vec<Table>> {
     let mut out = Vec::new();
     let b = &plan.base;
@@ -497,8 +540,10 @@ pub fn build_all(work: &Path, plan: &PlanRecord) -> Result<Vec<Table>> {
             &[],
         )?);
     }
-    if let Some(s) = &b.table2 {
-        out.push(table2(work, s)?);
+    if let Some(s) = &b.table2
+        && let Some(t) = table2(work, s)?
+    {
+        out.push(t);
     }
     if !b.table3.is_empty() {
         out.push(table3(
@@ -545,10 +590,13 @@ pub fn build_all(work: &Path, plan: &PlanRecord) -> Result<Vec<Table>> {
                         .table2
                         .as_ref()
                         .context("sweep run without a quality stage")?;
-                    let r = read_result(&work.join("stages").join(stage))?;
+                    let r = stage_result(work, stage)?;
                     let mut row: Vec<Cell> = prefix.iter().map(|p| text(p.1.clone())).collect();
                     for (_, key, _, _) in PAPER_TABLE2 {
-                        row.push(num(f(&r, &format!("compensated.{key}")), 4));
+                        row.push(match &r {
+                            Some(r) => num(f(r, &format!("compensated.{key}")), 4),
+                            None => text(PENDING),
+                        });
                     }
                     Table {
                         name: name.clone(),
