@@ -577,7 +577,11 @@ pub fn build_all(work: &Path, plan: &PlanRecord) -> Result<Vec<Table>> {
             let prefix: Vec<(String, String)> = run
                 .values
                 .iter()
-                .map(|(k, v)| (k.clone(), v.to_string()))
+                .map(|(k, v)| {
+                    // Strings without their TOML quotes; numbers and booleans as written.
+                    let shown = v.as_str().map_or_else(|| v.to_string(), str::to_string);
+                    (k.clone(), shown)
+                })
                 .collect();
             let part = match s.table {
                 SweepTable::Table1 => table1(work, &name, &title, &run.rows.table1, &prefix)?,
