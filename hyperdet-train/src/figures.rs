@@ -769,21 +769,44 @@ fn bar_chart_impl(
         .fold(1e-9f64, |a, &v| a.max(v));
     let ya = linear_axis(0.0, vmax, (h / 70).clamp(2, 10) as usize);
     let mut cv = Canvas::new(w, h, [255, 255, 255]);
-    let Some(f) = draw_axes(&mut cv, title, "", y_label, None, &ya, 16.0, ts) else {
+    // Legend rows between the title and the plot: entries wrap onto as many rows as they need
+    // (laid out on a conservative estimate of the plot's width, at most a third of the height).
+    let entry_w = |name: &str| 14.0 + text_w(name, 1) + 16.0;
+    let avail = (w as f32 - 96.0).max(60.0);
+    let mut rows: Vec<Vec<usize>> = vec![Vec::new()];
+    let mut used = 0.0;
+    for (i, (name, _)) in series.iter().enumerate() {
+        let ew = entry_w(name).min(avail);
+        if used + ew > avail && !rows.last().is_some_and(Vec::is_empty) {
+            rows.push(Vec::new());
+            used = 0.0;
+        }
+        rows.last_mut().expect("a row").push(i);
+        used += ew;
+    }
+    rows.truncate(((h as f32 / 3.0) / 16.0).max(1.0) as usize);
+    let top = 16.0 * rows.len() as f32;
+    let Some(f) = draw_axes(&mut cv, title, "", y_label, None, &ya, top, ts) else {
         return (cv.into_image(), None);
     };
-    // Legend row between the title and the plot.
-    let mut lx = f.l;
-    for (i, (name, _)) in series.iter().enumerate() {
-        if lx + 40.0 > f.r {
-            break;
+    for (r, row) in rows.iter().enumerate() {
+        let y = f.t - top + 16.0 * r as f32;
+        let mut lx = f.l;
+        for &i in row {
+            if lx + 40.0 > f.r {
+                break;
+            }
+            let name = fit(&series[i].0, f.r - lx - 16.0, 1);
+            cv.fill_box(
+                lx as i64,
+                y as i64,
+                lx as i64 + 10,
+                y as i64 + 10,
+                series_color(i),
+            );
+            cv.text(lx + 14.0, y + 1.0, &name, 1, DARK_TEXT);
+            lx += entry_w(&name);
         }
-        let name = fit(name, f.r - lx - 16.0, 1);
-        let y = f.t - 16.0;
-        let col = series_color(i);
-        cv.fill_box(lx as i64, y as i64, lx as i64 + 10, y as i64 + 10, col);
-        cv.text(lx + 14.0, y + 1.0, &name, 1, DARK_TEXT);
-        lx += 14.0 + text_w(&name, 1) + 16.0;
     }
     let nc = categories.len();
     let ns = series.len();
@@ -816,7 +839,8 @@ fn bar_chart_impl(
             } else {
                 ("n/a".to_string(), f.b)
             };
-            if bw >= 6.0 {
+            // Value labels only where they fit over their bar (the tables hold every value).
+            if text_w(&label, 1) <= bw + 2.0 {
                 let tx = x0 + (bw - text_w(&label, 1)) / 2.0;
                 cv.text(tx, y - 11.0, &label, 1, DARK_TEXT);
             }
@@ -1279,6 +1303,24 @@ mod tests {
             "n/a label"
         );
         assert!(any_in(&img, f.l + gw, f.r, f.t, f.b, series_color(0), 30));
+    }
+
+    /// Ten series with long names (a Table 1 of two detectors x five inputs): the legend wraps
+    /// onto more rows so every series' swatch is drawn above the plot.
+    #[test]
+    fn bar_chart_legend_wraps_to_show_every_series() {
+        let cats = vec!["0-25 m".to_string(), "25-50 m".to_string()];
+        let series: Vec<(String, Vec<f64>)> = (0..10)
+            .map(|i| (format!("centerpoint / input number {i}"), vec![0.1, 0.05]))
+            .collect();
+        let (img, f) = bar_chart_impl("AP", "AP", &cats, &series, 900, 500);
+        let f = f.unwrap();
+        for i in 0..10 {
+            assert!(
+                any_in(&img, f.l, f.r, 0.0, f.t, series_color(i), 20),
+                "legend entry {i} missing"
+            );
+        }
     }
 
     #[test]
