@@ -67,7 +67,7 @@ impl<const S: usize> std::fmt::Debug for ConvState<S> {
 struct SparseConvBackward<const S: usize>;
 
 /// A contiguous `f32` view of a Flex tensor (a copy only where it is a strided view).
-fn host_f32(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+pub(crate) fn host_f32(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
     match t.as_slice::<f32>() {
         Some(s) => std::borrow::Cow::Borrowed(s),
         None => std::borrow::Cow::Owned(

@@ -28,6 +28,8 @@ use burn::backend::{Autodiff, DispatchKindConversion, DispatchTensor, Flex};
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
+use super::grad::host_f32;
+
 /// Rows per block of the reductions (fixed: the order of the sums never depends on threads).
 const BLOCK: usize = 2048;
 
@@ -159,19 +161,6 @@ pub(crate) fn backward(
             }
         });
     (dx, dgamma, dbeta)
-}
-
-/// A contiguous `f32` copy-free view of a Flex tensor where it is contiguous.
-fn host_f32(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
-    match t.as_slice::<f32>() {
-        Some(s) => std::borrow::Cow::Borrowed(s),
-        None => std::borrow::Cow::Owned(
-            t.to_contiguous()
-                .into_data()
-                .try_into_vec::<f32>()
-                .expect("an f32 tensor"),
-        ),
-    }
 }
 
 /// The backward step's state: the input (a shared buffer), `gamma` and the batch statistics.
