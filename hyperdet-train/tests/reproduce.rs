@@ -379,6 +379,10 @@ fn bad_experiments_and_run_directories_are_one_line_errors() {
     let nowhere = d.path().join("no-run").into_os_string();
     run(&[os("tables"), nowhere.clone()], &["plan.json"]);
     run(&[os("render"), nowhere], &["plan.json"]);
+    run(
+        &[os("tables"), d.path().join("missing.toml").into_os_string()],
+        &["experiment file", "missing.toml", "does not exist"],
+    );
     let bad = d.path().join("bad-run");
     std::fs::create_dir_all(&bad).unwrap();
     std::fs::write(bad.join("plan.json"), "{").unwrap();

@@ -121,7 +121,7 @@ pub fn batch_norm_rows(n: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
         return n.forward(x);
     }
     // Inference: the running statistics folded into a per-channel scale and shift, two
-    // broadcast ops (in place on a uniquely held input) instead of burn's five.
+    // broadcast ops (in place on a uniquely held input) instead of burn's four.
     let (Some(gamma), Some(beta), Some(mean), Some(var)) = (
         host(n.gamma.val()),
         host(n.beta.val()),

@@ -5,8 +5,8 @@
 //! folded into a per-channel scale and shift.
 //!
 //! burn's generic `batch_norm_train` (and its backward) reads `[N, C]` as `[batch, channels]`
-//! and transposes it to `[C, N]` for every reduction: six transposed copies and about fifteen
-//! element-wise passes per layer and step, which the profile of a VoxelNeXt training step put
+//! and transposes it to `[C, N]` for every reduction: four transposed copies and about a dozen
+//! element-wise passes over the rows per layer and step, which the profile of a VoxelNeXt training step put
 //! at a fifth of its time. Here the rows are read in place.
 //!
 //! Forward (biased batch variance, as burn and PyTorch normalise with):

@@ -219,6 +219,12 @@ pub fn tables_main(a: &TablesArgs) -> Result<()> {
         let out = run_dir(&p.work, &e.file.name);
         (p.work.clone(), rec, out)
     } else {
+        if a.run.extension().is_some_and(|e| e == "toml") {
+            bail!(
+                "experiment file {} does not exist (or pass a run directory of hyperdet reproduce)",
+                a.run.display()
+            );
+        }
         if a.work_dir.is_some() || a.data.is_some() {
             bail!("--work-dir and --data go with an experiment file, not a run directory");
         }
