@@ -616,6 +616,26 @@ fn regular_3d_matches_burn_conv3d() {
     );
 }
 
+/// The detectors' widths (16 to 128 columns): where the CPU has AVX-512F, the forward, input
+/// gradient and weight gradient run the fused kernels (`sparse/fused.rs`) rather than gather +
+/// `gemm` + scatter; they are held to the same dense references and tolerance.
+#[test]
+fn detector_widths_match_burn_conv3d() {
+    check_3d(subm([3, 3, 3], [1, 1, 1]), [6, 7, 6], 0.3, 16, 32, 60);
+    check_3d(subm([3, 3, 3], [1, 1, 1]), [5, 6, 7], 0.3, 5, 16, 61);
+    check_3d(
+        regular([3, 3, 3], [2, 2, 2], [1, 1, 1]),
+        [7, 8, 9],
+        0.2,
+        32,
+        64,
+        62,
+    );
+    check_3d(subm([3, 3, 3], [1, 1, 1]), [4, 5, 5], 0.3, 128, 128, 63);
+    // Widths without a kernel in one direction: 24 columns (forward) over 16 (input gradient).
+    check_3d(subm([3, 3, 3], [1, 1, 1]), [5, 5, 5], 0.3, 16, 24, 64);
+}
+
 #[test]
 fn kernel_size_one() {
     check_2d(subm([1, 1], [1, 1]), [6, 7], 0.4, 3, 5, 50);

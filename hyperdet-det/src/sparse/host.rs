@@ -11,7 +11,12 @@
 //!
 //! Against the tensor path this saves the per-op allocations, zeroing, index conversions and
 //! row-by-row copies, which cost about as much as the multiplications at radar sparsity.
+//! Where the CPU has AVX-512F and the output width has a kernel, the forward and the input
+//! gradient run each offset as one fused gather-multiply-add ([`super::fused`]) instead of
+//! gather, `gemm` and scatter-add, and the weight gradient of each offset as one fused
+//! kernel over its pairs (no gathered copies).
 
+use super::fused;
 use super::rules::HostRule;
 
 /// `dst[m x n] = op(a) op(b)` (or `dst += ...`), `op(a)` `[m x k]` and `op(b)` `[k x n]`, where
@@ -208,6 +213,18 @@ fn weight_grad_serial(
 ) -> Vec<f32> {
     let block = cin * cout;
     let mut dw = vec![0.0f32; kernel * block];
+    if fused::supported(cout) {
+        if let Some(c) = identity {
+            let rows: Vec<u32> = (0..n_in as u32).collect();
+            let d = &mut dw[c * block..(c + 1) * block];
+            fused::weight_grad_pairs(d, x, dout, &rows, &rows, [cin, cout]);
+        }
+        for r in rules {
+            let d = &mut dw[r.offset * block..(r.offset + 1) * block];
+            fused::weight_grad_pairs(d, x, dout, &r.input, &r.output, [cin, cout]);
+        }
+        return dw;
+    }
     if let Some(c) = identity {
         gemm_into(
             &mut dw[c * block..(c + 1) * block],
@@ -295,6 +312,30 @@ fn run_rules_serial(
     let backward = direction == Direction::InputGrad;
     let (c_src, c_dst) = if backward { (cout, cin) } else { (cin, cout) };
     let mut out = vec![0.0f32; n_dst * c_dst];
+    if fused::supported(c_dst) {
+        // One fused gather-multiply-add per offset, each weight block `[c_src, c_dst]`.
+        let block = cin * cout;
+        let kvol = w.len() / block.max(1);
+        let transposed = backward.then(|| fused::transposed_blocks(w, [kvol, cin, cout]));
+        let wk = |k: usize| {
+            let all = transposed.as_deref().unwrap_or(w);
+            &all[k * block..(k + 1) * block]
+        };
+        if let Some(c) = identity {
+            debug_assert_eq!(n_src, n_dst);
+            let rows: Vec<u32> = (0..n_dst as u32).collect();
+            fused::add_pairs(&mut out, src, wk(c), &rows, &rows, [c_src, c_dst]);
+        }
+        for r in rules {
+            let (from, to) = if backward {
+                (&r.output, &r.input)
+            } else {
+                (&r.input, &r.output)
+            };
+            fused::add_pairs(&mut out, src, wk(r.offset), from, to, [c_src, c_dst]);
+        }
+        return out;
+    }
     // `W_k` is stored `[cin, cout]`: as stored forward, transposed for the input gradient.
     let weight = |k: usize| &w[k * cin * cout..(k + 1) * cin * cout];
     if let Some(c) = identity {

@@ -1,0 +1,468 @@
+//! The per-offset products of [`super::host`] fused: `out[to[p]] += src[from[p]] W` for every
+//! pair `p` of one kernel offset, as one register-tiled AVX-512 kernel that reads the `src`
+//! rows where they lie (no gathered copy), keeps a tile of `R` pairs x `16 V` output columns in
+//! registers over the whole reduction (the weight, `c_src x 16 V`, stays in L1 and each of its
+//! rows is loaded once per tile), and adds the tile into its output rows (no product buffer,
+//! no separate scatter pass). The `gemm` crate's AVX-512 kernels need nightly Rust, so on
+//! stable it multiplies with AVX2; this kernel uses AVX-512F intrinsics (stable since Rust
+//! 1.89) behind runtime detection. The weight gradient of an offset, `dW += src[from]^T
+//! grad[to]`, is fused the same way ([`weight_grad_pairs`]).
+//!
+//! Output widths of 16, 32, 64 and 128 columns have kernels; other widths, CPUs without
+//! AVX-512F and `HYPERDET_NO_FUSED` set (an A/B switch for measurements) report
+//! [`supported`] false, and the caller gathers, multiplies with `gemm` and scatters.
+
+/// Whether the CPU runs the AVX-512 kernel (and `HYPERDET_NO_FUSED` is not set); detected
+/// once.
+fn avx512() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::env::var_os("HYPERDET_NO_FUSED").is_none()
+                && std::arch::is_x86_feature_detected!("avx512f")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    })
+}
+
+/// Whether [`add_pairs`] runs for an output of `c_dst` columns on this CPU.
+pub(crate) fn supported(c_dst: usize) -> bool {
+    matches!(c_dst, 16 | 32 | 64 | 128) && avx512()
+}
+
+/// `out[to[p]] += src[from[p]] w` for every pair, `src` rows of `c_src` columns, `w`
+/// `[c_src, c_dst]` row-major, `out` rows of `c_dst` columns. `to` must not repeat a row
+/// (one offset's outputs are distinct); `from` may.
+///
+/// # Panics
+/// Where [`supported`] is false for `c_dst`, the pair lists differ in length, an index is out
+/// of its buffer's rows or `w` is shorter than `c_src x c_dst`.
+pub(crate) fn add_pairs(
+    out: &mut [f32],
+    src: &[f32],
+    w: &[f32],
+    from: &[u32],
+    to: &[u32],
+    [c_src, c_dst]: [usize; 2],
+) {
+    assert!(supported(c_dst), "add_pairs: no kernel for {c_dst} columns");
+    assert_eq!(from.len(), to.len(), "add_pairs: pair lists differ");
+    assert!(w.len() >= c_src * c_dst, "add_pairs: weight too short");
+    let n_src = src.len() / c_src.max(1);
+    let n_dst = out.len() / c_dst;
+    assert!(
+        from.iter().all(|&i| (i as usize) < n_src) && to.iter().all(|&o| (o as usize) < n_dst),
+        "add_pairs: a row index out of range"
+    );
+    if from.is_empty() || c_src == 0 {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: AVX-512F was detected (`supported`); every index was checked against its
+    // buffer's rows and `w` holds `c_src x c_dst` values (asserted above).
+    unsafe {
+        match c_dst {
+            16 => tiles::<1, 16>(out, src, w, from, to, c_src),
+            32 => tiles::<2, 12>(out, src, w, from, to, c_src),
+            64 => tiles::<4, 6>(out, src, w, from, to, c_src),
+            128 => tiles::<8, 3>(out, src, w, from, to, c_src),
+            _ => unreachable!("width checked by `supported`"),
+        }
+    }
+}
+
+/// Whole tiles of `R` pairs, then the remaining pairs one by one.
+///
+/// # Safety
+/// As [`tile`], for every pair.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn tiles<const V: usize, const R: usize>(
+    out: &mut [f32],
+    src: &[f32],
+    w: &[f32],
+    from: &[u32],
+    to: &[u32],
+    c_src: usize,
+) {
+    let whole = from.len() - from.len() % R;
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        for p in (0..whole).step_by(R) {
+            tile::<V, R>(out, src, w, &from[p..p + R], &to[p..p + R], c_src);
+        }
+        for p in whole..from.len() {
+            tile::<V, 1>(out, src, w, &from[p..p + 1], &to[p..p + 1], c_src);
+        }
+    }
+}
+
+/// One tile: `R x V` accumulators (at most 24 of the 32 vector registers, the rest for the
+/// weight row and the broadcast), the reduction over `c_src`, then `out[to[r]] += acc[r]`.
+///
+/// # Safety
+/// AVX-512F must be available; `from` and `to` hold `R` indices of rows of `src` (`c_src`
+/// columns) and of `out` (`16 V` columns); `w` holds `c_src x 16 V` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn tile<const V: usize, const R: usize>(
+    out: &mut [f32],
+    src: &[f32],
+    w: &[f32],
+    from: &[u32],
+    to: &[u32],
+    c_src: usize,
+) {
+    use std::arch::x86_64::{
+        __m512, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps,
+        _mm512_storeu_ps,
+    };
+    let c_dst = 16 * V;
+    let mut rows = [std::ptr::null::<f32>(); R];
+    for (r, row) in rows.iter_mut().enumerate() {
+        // SAFETY: `from[r]` is a row of `src`.
+        *row = unsafe { src.as_ptr().add(from[r] as usize * c_src) };
+    }
+    let mut acc: [[__m512; V]; R] = [[_mm512_setzero_ps(); V]; R];
+    let wp = w.as_ptr();
+    for c in 0..c_src {
+        let mut wv: [__m512; V] = [_mm512_setzero_ps(); V];
+        for (v, x) in wv.iter_mut().enumerate() {
+            // SAFETY: row `c` of `w` has `16 V` values.
+            *x = unsafe { _mm512_loadu_ps(wp.add(c * c_dst + 16 * v)) };
+        }
+        for (r, accr) in acc.iter_mut().enumerate() {
+            // SAFETY: column `c < c_src` of a row of `src`.
+            let a = _mm512_set1_ps(unsafe { *rows[r].add(c) });
+            for (av, x) in accr.iter_mut().zip(&wv) {
+                *av = _mm512_fmadd_ps(a, *x, *av);
+            }
+        }
+    }
+    let op = out.as_mut_ptr();
+    for (r, accr) in acc.iter().enumerate() {
+        // SAFETY: `to[r]` is a row of `out`, whose `16 V` columns are read and written.
+        unsafe {
+            let dst = op.add(to[r] as usize * c_dst);
+            for (v, av) in accr.iter().enumerate() {
+                let d = dst.add(16 * v);
+                _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), *av));
+            }
+        }
+    }
+}
+
+/// `dw += src[from]^T grad[to]` (`dw` `[c_src, c_dst]` row-major): the weight gradient of
+/// one offset from its pairs, `src` rows of `c_src` columns (the layer input) and `grad` rows
+/// of `c_dst` columns (the output gradient), without gathered copies. The pairs are taken in
+/// chunks small enough for their rows to stay in cache while every tile of `dw` (`R` input
+/// channels x `16 V` columns, in registers) runs over them.
+///
+/// # Panics
+/// As [`add_pairs`] (`to` may repeat here).
+pub(crate) fn weight_grad_pairs(
+    dw: &mut [f32],
+    src: &[f32],
+    grad: &[f32],
+    from: &[u32],
+    to: &[u32],
+    [c_src, c_dst]: [usize; 2],
+) {
+    assert!(
+        supported(c_dst),
+        "weight_grad_pairs: no kernel for {c_dst} columns"
+    );
+    assert_eq!(from.len(), to.len(), "weight_grad_pairs: pair lists differ");
+    assert!(
+        dw.len() >= c_src * c_dst,
+        "weight_grad_pairs: gradient too short"
+    );
+    let n_src = src.len() / c_src.max(1);
+    let n_grad = grad.len() / c_dst;
+    assert!(
+        from.iter().all(|&i| (i as usize) < n_src) && to.iter().all(|&o| (o as usize) < n_grad),
+        "weight_grad_pairs: a row index out of range"
+    );
+    if from.is_empty() || c_src == 0 {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: AVX-512F was detected (`supported`); every index was checked against its
+    // buffer's rows and `dw` holds `c_src x c_dst` values (asserted above).
+    unsafe {
+        match c_dst {
+            16 => wgrad::<1, 16>(dw, src, grad, from, to, c_src),
+            32 => wgrad::<2, 8>(dw, src, grad, from, to, c_src),
+            64 => wgrad::<4, 4>(dw, src, grad, from, to, c_src),
+            128 => wgrad::<8, 2>(dw, src, grad, from, to, c_src),
+            _ => unreachable!("width checked by `supported`"),
+        }
+    }
+}
+
+/// Pairs per chunk of [`weight_grad_pairs`].
+const WGRAD_CHUNK: usize = 128;
+
+/// # Safety
+/// As [`wgrad_tile`], for every tile and chunk.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn wgrad<const V: usize, const R: usize>(
+    dw: &mut [f32],
+    src: &[f32],
+    grad: &[f32],
+    from: &[u32],
+    to: &[u32],
+    c_src: usize,
+) {
+    let whole = c_src - c_src % R;
+    for (f, t) in from.chunks(WGRAD_CHUNK).zip(to.chunks(WGRAD_CHUNK)) {
+        // SAFETY: forwarded from the caller.
+        unsafe {
+            for c0 in (0..whole).step_by(R) {
+                wgrad_tile::<V, R>(dw, src, grad, f, t, c_src, c0);
+            }
+            for c0 in whole..c_src {
+                wgrad_tile::<V, 1>(dw, src, grad, f, t, c_src, c0);
+            }
+        }
+    }
+}
+
+/// Rows `c0..c0 + R` of `dw` in `R x V` registers, plus the chunk's pairs.
+///
+/// # Safety
+/// AVX-512F must be available; `from` indexes rows of `src` (`c_src` columns, `c0 + R <=
+/// c_src`), `to` rows of `grad` (`16 V` columns); `dw` holds `c_src x 16 V` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn wgrad_tile<const V: usize, const R: usize>(
+    dw: &mut [f32],
+    src: &[f32],
+    grad: &[f32],
+    from: &[u32],
+    to: &[u32],
+    c_src: usize,
+    c0: usize,
+) {
+    use std::arch::x86_64::{
+        __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_storeu_ps,
+    };
+    let c_dst = 16 * V;
+    let dp = dw.as_mut_ptr();
+    let mut acc: [[__m512; V]; R] = [[std::arch::x86_64::_mm512_setzero_ps(); V]; R];
+    for (r, accr) in acc.iter_mut().enumerate() {
+        for (v, av) in accr.iter_mut().enumerate() {
+            // SAFETY: row `c0 + r < c_src` of `dw`.
+            *av = unsafe { _mm512_loadu_ps(dp.add((c0 + r) * c_dst + 16 * v)) };
+        }
+    }
+    for (&i, &o) in from.iter().zip(to) {
+        // SAFETY: row `o` of `grad` and columns `c0..c0 + R` of row `i` of `src`.
+        unsafe {
+            let g = grad.as_ptr().add(o as usize * c_dst);
+            let x = src.as_ptr().add(i as usize * c_src + c0);
+            let mut gv: [__m512; V] = [std::arch::x86_64::_mm512_setzero_ps(); V];
+            for (v, y) in gv.iter_mut().enumerate() {
+                *y = _mm512_loadu_ps(g.add(16 * v));
+            }
+            for (r, accr) in acc.iter_mut().enumerate() {
+                let a = _mm512_set1_ps(*x.add(r));
+                for (av, y) in accr.iter_mut().zip(&gv) {
+                    *av = _mm512_fmadd_ps(a, *y, *av);
+                }
+            }
+        }
+    }
+    for (r, accr) in acc.iter().enumerate() {
+        for (v, av) in accr.iter().enumerate() {
+            // SAFETY: as the loads above.
+            unsafe { _mm512_storeu_ps(dp.add((c0 + r) * c_dst + 16 * v), *av) };
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn wgrad<const V: usize, const R: usize>(
+    _: &mut [f32],
+    _: &[f32],
+    _: &[f32],
+    _: &[u32],
+    _: &[u32],
+    _: usize,
+) {
+    unreachable!("no AVX-512 off x86-64")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn tiles<const V: usize, const R: usize>(
+    _: &mut [f32],
+    _: &[f32],
+    _: &[f32],
+    _: &[u32],
+    _: &[u32],
+    _: usize,
+) {
+    unreachable!("no AVX-512 off x86-64")
+}
+
+/// `w [K, cin, cout]` with each block transposed, `[K, cout, cin]` (the weight an input
+/// gradient multiplies with).
+pub(crate) fn transposed_blocks(w: &[f32], [kvol, cin, cout]: [usize; 3]) -> Vec<f32> {
+    let block = cin * cout;
+    let mut t = vec![0.0f32; kvol * block];
+    for (src, dst) in w
+        .chunks_exact(block)
+        .zip(t.chunks_exact_mut(block))
+        .take(kvol)
+    {
+        for c in 0..cin {
+            for o in 0..cout {
+                dst[o * cin + c] = src[c * cout + o];
+            }
+        }
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(n: usize, seed: usize) -> Vec<f32> {
+        (0..n)
+            .map(|i| (((i + seed) * 2654435761) % 2001) as f32 / 1000.0 - 1.0)
+            .collect()
+    }
+
+    /// Against the sum written out in `f64`, at every width with a kernel, with pair counts
+    /// that leave partial tiles, input widths that are not multiples of anything, repeated
+    /// inputs, and output rows that already hold values.
+    #[test]
+    fn add_pairs_equals_the_written_out_sum() {
+        if !avx512() {
+            eprintln!("no AVX-512F here: the kernel is not run");
+            return;
+        }
+        for (c_src, c_dst, np) in [
+            (5usize, 16usize, 37usize),
+            (16, 16, 16),
+            (16, 32, 25),
+            (32, 64, 61),
+            (64, 128, 20),
+            (3, 64, 1),
+            (128, 32, 13),
+        ] {
+            let (n_src, n_dst) = (90usize, 70usize);
+            let src = values(n_src * c_src, 1);
+            let w = values(c_src * c_dst, 2);
+            let from: Vec<u32> = (0..np).map(|p| ((p * 37 + 5) % n_src) as u32).collect();
+            let to: Vec<u32> = (0..np).map(|p| ((p * 11 + 3) % n_dst) as u32).collect();
+            let mut distinct = to.clone();
+            distinct.sort_unstable();
+            distinct.dedup();
+            assert_eq!(distinct.len(), np, "outputs distinct");
+            let base = values(n_dst * c_dst, 3);
+            let mut want: Vec<f64> = base.iter().map(|&v| f64::from(v)).collect();
+            for (&i, &o) in from.iter().zip(&to) {
+                for c in 0..c_src {
+                    for t in 0..c_dst {
+                        want[o as usize * c_dst + t] +=
+                            f64::from(src[i as usize * c_src + c]) * f64::from(w[c * c_dst + t]);
+                    }
+                }
+            }
+            let mut got = base.clone();
+            add_pairs(&mut got, &src, &w, &from, &to, [c_src, c_dst]);
+            for (k, (a, b)) in got.iter().zip(&want).enumerate() {
+                assert!(
+                    (f64::from(*a) - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "[{k}] ({c_src} -> {c_dst}, {np} pairs): {a} vs {b}"
+                );
+            }
+        }
+    }
+
+    /// Against the sum written out in `f64`: partial chunks and tiles, repeated rows on both
+    /// sides, a gradient that already holds values.
+    #[test]
+    fn weight_grad_pairs_equals_the_written_out_sum() {
+        if !avx512() {
+            return;
+        }
+        for (c_src, c_dst, np) in [
+            (5usize, 16usize, 300usize),
+            (16, 16, 129),
+            (16, 32, 40),
+            (64, 64, 257),
+            (7, 128, 3),
+            (128, 32, 1),
+        ] {
+            let (n_src, n_grad) = (90usize, 70usize);
+            let src = values(n_src * c_src, 4);
+            let grad = values(n_grad * c_dst, 5);
+            let from: Vec<u32> = (0..np).map(|p| ((p * 37 + 5) % n_src) as u32).collect();
+            let to: Vec<u32> = (0..np).map(|p| ((p * 11 + 3) % n_grad) as u32).collect();
+            let base = values(c_src * c_dst, 6);
+            let mut want: Vec<f64> = base.iter().map(|&v| f64::from(v)).collect();
+            for (&i, &o) in from.iter().zip(&to) {
+                for c in 0..c_src {
+                    for t in 0..c_dst {
+                        want[c * c_dst + t] += f64::from(src[i as usize * c_src + c])
+                            * f64::from(grad[o as usize * c_dst + t]);
+                    }
+                }
+            }
+            let mut got = base.clone();
+            weight_grad_pairs(&mut got, &src, &grad, &from, &to, [c_src, c_dst]);
+            for (k, (a, b)) in got.iter().zip(&want).enumerate() {
+                assert!(
+                    (f64::from(*a) - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "[{k}] ({c_src} x {c_dst}, {np} pairs): {a} vs {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn bad_indices_and_widths_are_refused() {
+        if !avx512() {
+            return;
+        }
+        let run = |to: Vec<u32>, c_dst: usize| {
+            std::panic::catch_unwind(move || {
+                let mut out = vec![0.0f32; 2 * c_dst];
+                add_pairs(
+                    &mut out,
+                    &[1.0; 8],
+                    &vec![1.0; 4 * c_dst],
+                    &[0, 1],
+                    &to,
+                    [4, c_dst],
+                );
+                out
+            })
+        };
+        assert!(run(vec![0, 1], 16).is_ok());
+        assert!(run(vec![0, 2], 16).is_err(), "an output row out of range");
+        assert!(run(vec![0, 1], 24).is_err(), "no kernel for 24 columns");
+        assert!(!supported(24) && !supported(8));
+    }
+
+    #[test]
+    fn transposed_blocks_by_hand() {
+        // K 2, cin 2, cout 3.
+        let w: Vec<f32> = (0..12).map(|v| v as f32).collect();
+        let t = transposed_blocks(&w, [2, 2, 3]);
+        assert_eq!(
+            t,
+            vec![0.0, 3.0, 1.0, 4.0, 2.0, 5.0, 6.0, 9.0, 7.0, 10.0, 8.0, 11.0]
+        );
+    }
+}
