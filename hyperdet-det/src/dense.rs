@@ -1,0 +1,604 @@
+//! Dense 2D convolution on host buffers for CenterPoint's BEV backbone and heads: `im2col`
+//! plus one `gemm` per sample, recorded as one operation of burn's autodiff graph on the CPU
+//! backend (Flex), like the sparse layers ([`crate::sparse`]). burn 0.22's CPU convolution runs
+//! 2D convolutions through its 3D kernel and computes the input gradient as a transposed 3D
+//! convolution; in the CenterPoint training profile those were the largest items.
+//!
+//! Per sample `b`, with `col_b [cin kh kw, ho wo]` the unfolded input (zero where the window
+//! leaves the padded map) and `W` the weight as `[cout, cin kh kw]` (burn's `[cout, cin, kh,
+//! kw]` row-major):
+//! - forward: `out_b = W col_b + bias`;
+//! - backward: `dW = sum_b dOut_b col_b^T`, `dbias = sum_b rowsum(dOut_b)`, and
+//!   `dX_b = col2im(W^T dOut_b)` (the unfolding's adjoint: each column entry added back to the
+//!   input cell it was read from).
+//!
+//! The forward keeps only `x` for the backward (`col_b` is unfolded again there). Samples run
+//! in parallel; their weight gradients are summed in sample order, so the thread count changes
+//! no bit. Other devices, dtypes, dilations, groups or `Same` padding take burn's layer.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::{
+    BalancedCheckpointing, CheckpointStrategy, NoCheckpointing,
+};
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::{Autodiff, DispatchKindConversion, DispatchTensor, Flex};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2d;
+use burn::tensor::{DType, Tensor, TensorData};
+use rayon::prelude::*;
+
+use crate::sparse::host_f32;
+
+/// The geometry of one convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Geo {
+    cin: usize,
+    cout: usize,
+    kernel: [usize; 2],
+    stride: [usize; 2],
+    /// Padding before the first row and column.
+    pad: [usize; 2],
+    input: [usize; 2],
+    output: [usize; 2],
+}
+
+impl Geo {
+    /// Rows of the unfolded input (`cin kh kw`).
+    fn k(&self) -> usize {
+        self.cin * self.kernel[0] * self.kernel[1]
+    }
+
+    /// Output cells per sample.
+    fn n(&self) -> usize {
+        self.output[0] * self.output[1]
+    }
+}
+
+/// `conv` applied to `x` (`[batch, cin, h, w]`): on host buffers where `x` lives on the CPU
+/// backend as `f32` and the layer has no dilation or groups, else burn's layer.
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let [_, cin, h, w] = x.dims();
+    let [cout, wcin, kh, kw] = conv.weight.dims();
+    // Explicit and valid padding (what the detectors use); `Same` takes burn's layer.
+    let ((top, bottom), (left, right)) = match conv.padding {
+        PaddingConfig2d::Explicit(t, l, b, r) => ((t, b), (l, r)),
+        PaddingConfig2d::Valid => ((0, 0), (0, 0)),
+        PaddingConfig2d::Same => return conv.forward(x),
+    };
+    let [sh, sw] = conv.stride;
+    let fits = conv.groups == 1
+        && conv.dilation == [1, 1]
+        && wcin == cin
+        && x.dtype() == DType::F32
+        && conv.weight.val().dtype() == DType::F32
+        && sh > 0
+        && sw > 0
+        && h + top + bottom >= kh
+        && w + left + right >= kw;
+    if !fits {
+        return conv.forward(x);
+    }
+    let geo = Geo {
+        cin,
+        cout,
+        kernel: [kh, kw],
+        stride: [sh, sw],
+        pad: [top, left],
+        input: [h, w],
+        output: [
+            (h + top + bottom - kh) / sh + 1,
+            (w + left + right - kw) / sw + 1,
+        ],
+    };
+    let weight = conv.weight.val();
+    let bias = conv
+        .bias
+        .as_ref()
+        .map(|b| b.val())
+        .unwrap_or_else(|| Tensor::zeros([cout], &x.device()));
+    if let Some(out) = record::<NoCheckpointing>(&x, &weight, &bias, geo)
+        .or_else(|| record::<BalancedCheckpointing>(&x, &weight, &bias, geo))
+    {
+        return out;
+    }
+    // A plain CPU tensor (an autodiff one that reached here must keep its graph: burn's layer).
+    if x.clone().try_into_primitive::<Flex>().is_ok() {
+        let [b, ..] = x.dims();
+        let dev = x.device();
+        let (Ok(xs), Ok(ws), Ok(bs)) = (
+            x.clone().into_data().try_into_vec::<f32>(),
+            weight.into_data().try_into_vec::<f32>(),
+            bias.into_data().try_into_vec::<f32>(),
+        ) else {
+            return conv.forward(x);
+        };
+        let out = forward_host(&xs, &ws, &bs, b, geo);
+        let [ho, wo] = geo.output;
+        return Tensor::from_data(TensorData::new(out, [b, cout, ho, wo]), &dev);
+    }
+    conv.forward(x)
+}
+
+/// The unfolded input of one sample, `[cin kh kw, ho wo]`.
+fn im2col(x: &[f32], g: Geo) -> Vec<f32> {
+    let [h, w] = g.input;
+    let [ho, wo] = g.output;
+    let [kh, kw] = g.kernel;
+    let [sh, sw] = g.stride;
+    let [ph, pw] = g.pad;
+    let mut col = vec![0.0f32; g.k() * g.n()];
+    for (r, row) in col.chunks_exact_mut(g.n()).enumerate() {
+        let (ci, ky, kx) = (r / (kh * kw), (r / kw) % kh, r % kw);
+        let plane = &x[ci * h * w..(ci + 1) * h * w];
+        for oy in 0..ho {
+            let iy = (oy * sh + ky) as isize - ph as isize;
+            if iy < 0 || iy >= h as isize {
+                continue;
+            }
+            let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+            let dst = &mut row[oy * wo..(oy + 1) * wo];
+            let (lo, hi) = valid_range(kx, pw, sw, w, wo);
+            if sw == 1 {
+                let s0 = lo + kx - pw;
+                dst[lo..hi].copy_from_slice(&src[s0..s0 + (hi - lo)]);
+            } else {
+                for (ox, d) in dst.iter_mut().enumerate().take(hi).skip(lo) {
+                    *d = src[ox * sw + kx - pw];
+                }
+            }
+        }
+    }
+    col
+}
+
+/// The output columns `lo..hi` whose input column `ox s + kx - pad` lies inside `0..w`.
+fn valid_range(kx: usize, pad: usize, s: usize, w: usize, wo: usize) -> (usize, usize) {
+    // ox s + kx >= pad  and  ox s + kx - pad < w.
+    let lo = pad.saturating_sub(kx).div_ceil(s);
+    let hi = if w + pad > kx {
+        ((w + pad - kx - 1) / s + 1).min(wo)
+    } else {
+        0
+    };
+    (lo.min(hi), hi)
+}
+
+/// The adjoint of [`im2col`]: each entry of `col` added to the input cell it was read from.
+fn col2im_add(dx: &mut [f32], col: &[f32], g: Geo) {
+    let [h, w] = g.input;
+    let [ho, wo] = g.output;
+    let [kh, kw] = g.kernel;
+    let [sh, sw] = g.stride;
+    let [ph, pw] = g.pad;
+    for (r, row) in col.chunks_exact(g.n()).enumerate() {
+        let (ci, ky, kx) = (r / (kh * kw), (r / kw) % kh, r % kw);
+        let plane = &mut dx[ci * h * w..(ci + 1) * h * w];
+        for oy in 0..ho {
+            let iy = (oy * sh + ky) as isize - ph as isize;
+            if iy < 0 || iy >= h as isize {
+                continue;
+            }
+            let dst = &mut plane[iy as usize * w..(iy as usize + 1) * w];
+            let src = &row[oy * wo..(oy + 1) * wo];
+            let (lo, hi) = valid_range(kx, pw, sw, w, wo);
+            for ox in lo..hi {
+                dst[ox * sw + kx - pw] += src[ox];
+            }
+        }
+    }
+}
+
+/// `dst[m x n] (+)= op(a) op(b)` with the row-major conventions of the sparse host kernels
+/// (a transposed operand stored as its transpose), multithreaded inside when `threads`.
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    dst: &mut [f32],
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+    [m, k, n]: [usize; 3],
+    accumulate: bool,
+    threads: usize,
+) {
+    assert!(dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    let (a_cs, a_rs) = if a_t { (m, 1) } else { (1, k) };
+    let (b_cs, b_rs) = if b_t { (k, 1) } else { (1, n) };
+    let par = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the three pointers address matrices of the asserted sizes inside live slices,
+    // with the strides of their row-major storage (or of its transpose); `dst` is borrowed
+    // mutably, so it overlaps neither input; `gemm` reads `dst` only when accumulating.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        );
+    }
+}
+
+/// Threads a single sample's products may use (the rest of the pool when samples do not
+/// fill it).
+fn inner_threads(batch: usize) -> usize {
+    let t = rayon::current_num_threads();
+    if batch >= t { 1 } else { t / batch.max(1) }
+}
+
+/// `[batch, cout, ho, wo]` from `x [batch, cin, h, w]`, `w [cout, cin, kh, kw]`, `bias [cout]`.
+fn forward_host(x: &[f32], w: &[f32], bias: &[f32], batch: usize, g: Geo) -> Vec<f32> {
+    let in_len = g.cin * g.input[0] * g.input[1];
+    let out_len = g.cout * g.n();
+    let mut out = vec![0.0f32; batch * out_len];
+    let inner = inner_threads(batch);
+    out.par_chunks_mut(out_len.max(1))
+        .zip(x.par_chunks(in_len.max(1)))
+        .for_each(|(o, xb)| {
+            let col = im2col(xb, g);
+            gemm(
+                o,
+                w,
+                false,
+                &col,
+                false,
+                [g.cout, g.k(), g.n()],
+                false,
+                inner,
+            );
+            for (row, &b) in o.chunks_exact_mut(g.n()).zip(bias) {
+                for v in row {
+                    *v += b;
+                }
+            }
+        });
+    out
+}
+
+/// `(dX, dW, dbias)` of [`forward_host`] from `dout [batch, cout, ho, wo]`.
+fn backward_host(
+    x: &[f32],
+    w: &[f32],
+    dout: &[f32],
+    batch: usize,
+    g: Geo,
+    want_x: bool,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let in_len = g.cin * g.input[0] * g.input[1];
+    let out_len = g.cout * g.n();
+    let inner = inner_threads(batch);
+    let sample = |b: usize, dxb: Option<&mut [f32]>| {
+        let xb = &x[b * in_len..(b + 1) * in_len];
+        let db = &dout[b * out_len..(b + 1) * out_len];
+        let col = im2col(xb, g);
+        let mut dw = vec![0.0f32; g.cout * g.k()];
+        gemm(
+            &mut dw,
+            db,
+            false,
+            &col,
+            true,
+            [g.cout, g.n(), g.k()],
+            false,
+            inner,
+        );
+        let dbias: Vec<f32> = db
+            .chunks_exact(g.n())
+            .map(|r| r.iter().map(|&v| f64::from(v)).sum::<f64>() as f32)
+            .collect();
+        if let Some(dxb) = dxb {
+            let mut dcol = vec![0.0f32; g.k() * g.n()];
+            gemm(
+                &mut dcol,
+                w,
+                true,
+                db,
+                false,
+                [g.k(), g.cout, g.n()],
+                false,
+                inner,
+            );
+            col2im_add(dxb, &dcol, g);
+        }
+        (dw, dbias)
+    };
+    let mut dx = vec![0.0f32; if want_x { batch * in_len } else { 0 }];
+    let per_sample: Vec<(Vec<f32>, Vec<f32>)> = if want_x {
+        dx.par_chunks_mut(in_len.max(1))
+            .enumerate()
+            .map(|(b, dxb)| sample(b, Some(dxb)))
+            .collect()
+    } else {
+        (0..batch)
+            .into_par_iter()
+            .map(|b| sample(b, None))
+            .collect()
+    };
+    let mut dw = vec![0.0f32; g.cout * g.k()];
+    let mut dbias = vec![0.0f32; g.cout];
+    for (w_b, b_b) in per_sample {
+        for (t, v) in dw.iter_mut().zip(w_b) {
+            *t += v;
+        }
+        for (t, v) in dbias.iter_mut().zip(b_b) {
+            *t += v;
+        }
+    }
+    (dx, dw, dbias)
+}
+
+#[derive(Clone, Debug)]
+struct ConvState {
+    x: FlexTensor,
+    weight: FlexTensor,
+    geo: Geo,
+}
+
+#[derive(Debug)]
+struct Conv2dBackward;
+
+impl Backward<Flex, 3> for Conv2dBackward {
+    type State = ConvState;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 3>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let dout = grads.consume::<Flex>(&ops.node);
+        let ConvState { x, weight, geo } = ops.state;
+        let shape = x.layout().shape().to_vec();
+        let batch = shape[0];
+        let (dx, dw, db) = {
+            let xs = host_f32(&x);
+            let ws = host_f32(&weight);
+            let ds = host_f32(&dout);
+            backward_host(&xs, &ws, &ds, batch, geo, node_x.is_some())
+        };
+        let flex = |v: Vec<f32>, s: Vec<usize>| FlexTensor::from_data(TensorData::new(v, s));
+        if let Some(node) = node_x {
+            grads.register::<Flex>(node.id, flex(dx, shape));
+        }
+        if let Some(node) = node_w {
+            let [kh, kw] = geo.kernel;
+            grads.register::<Flex>(node.id, flex(dw, vec![geo.cout, geo.cin, kh, kw]));
+        }
+        if let Some(node) = node_b {
+            grads.register::<Flex>(node.id, flex(db, vec![geo.cout]));
+        }
+    }
+}
+
+fn record<C>(x: &Tensor<4>, weight: &Tensor<4>, bias: &Tensor<1>, geo: Geo) -> Option<Tensor<4>>
+where
+    C: CheckpointStrategy,
+    DispatchTensor: DispatchKindConversion<Autodiff<Flex, C>>,
+{
+    let xa = x.clone().try_into_primitive::<Autodiff<Flex, C>>().ok()?;
+    let wa = weight
+        .clone()
+        .try_into_primitive::<Autodiff<Flex, C>>()
+        .ok()?;
+    let ba = bias
+        .clone()
+        .try_into_primitive::<Autodiff<Flex, C>>()
+        .ok()?;
+    let xp = xa.primitive().clone();
+    let wp = wa.primitive().clone();
+    let batch = xp.layout().shape()[0];
+    let out = {
+        let xs = host_f32(&xp);
+        let ws = host_f32(&wp);
+        let bs = host_f32(ba.primitive());
+        forward_host(&xs, &ws, &bs, batch, geo)
+    };
+    let [ho, wo] = geo.output;
+    let out = FlexTensor::from_data(TensorData::new(out, [batch, geo.cout, ho, wo]));
+    let out = match Conv2dBackward
+        .prepare::<C>([xa.node(), wa.node(), ba.node()])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish(
+            ConvState {
+                x: xp,
+                weight: wp,
+                geo,
+            },
+            out,
+        ),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    };
+    Some(Tensor::from_primitive::<Autodiff<Flex, C>>(out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::conv::Conv2dConfig;
+    use burn::tensor::Device;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+    }
+
+    fn vec_of<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec::<f32>().unwrap()
+    }
+
+    fn assert_close(what: &str, got: &[f32], want: &[f32]) {
+        assert_eq!(got.len(), want.len(), "{what}: lengths");
+        let scale = want.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        for (i, (a, b)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-4 * scale,
+                "{what}[{i}]: {a} vs {b} (scale {scale})"
+            );
+        }
+    }
+
+    /// Output and the gradients of `sum(out * R)` for input, weight and bias against burn's
+    /// own `Conv2d` (its 3D-kernel path) on the autodiff device, and the inference path
+    /// against it on the plain device: strides 1 and 2, odd map sizes, 1 x 1 and 3 x 3
+    /// kernels, with and without bias, batch 1 and 3.
+    #[test]
+    fn matches_burn_conv2d_forward_and_gradients() {
+        let cases = [
+            // (batch, cin, cout, h, w, kernel, stride, padding, bias)
+            (
+                2usize, 3usize, 5usize, 7usize, 9usize, 3usize, 1usize, 1usize, true,
+            ),
+            (3, 4, 6, 9, 8, 3, 2, 1, false),
+            (1, 5, 2, 6, 5, 1, 1, 0, true),
+            (2, 2, 3, 5, 5, 3, 1, 0, true),
+            (1, 3, 4, 8, 7, 3, 2, 0, false),
+        ];
+        for (i, &(b, cin, cout, h, w, k, s, p, bias)) in cases.iter().enumerate() {
+            let seed = 10 * i as u64;
+            let what = format!("case {i}");
+            // (`Device::flex().autodiff() == Device::flex()` holds, so the flag says which.)
+            for (dev, tracked) in [(Device::flex().autodiff(), true), (Device::flex(), false)] {
+                let leaf = |t: Tensor<4>| if tracked { t.require_grad() } else { t };
+                let mut conv = Conv2dConfig::new([cin, cout], [k, k])
+                    .with_stride([s, s])
+                    .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                    .with_bias(bias)
+                    .init(&dev);
+                conv.weight = burn::module::Param::from_tensor(Tensor::from_data(
+                    TensorData::new(random(cout * cin * k * k, seed + 1), [cout, cin, k, k]),
+                    &dev,
+                ));
+                if tracked {
+                    conv.weight =
+                        burn::module::Param::from_tensor(conv.weight.val().require_grad());
+                }
+                if bias {
+                    conv.bias = Some(burn::module::Param::from_tensor(Tensor::from_data(
+                        TensorData::new(random(cout, seed + 2), [cout]),
+                        &dev,
+                    )));
+                }
+                if tracked {
+                    conv.bias = conv
+                        .bias
+                        .map(|b| burn::module::Param::from_tensor(b.val().require_grad()));
+                }
+                let xv = random(b * cin * h * w, seed + 3);
+                let x = Tensor::<4>::from_data(TensorData::new(xv, [b, cin, h, w]), &dev);
+                let ours = conv2d(&conv, leaf(x.clone()));
+                let theirs = conv.forward(leaf(x.clone()));
+                assert_eq!(ours.dims(), theirs.dims(), "{what}: shape");
+                let [_, _, ho, wo] = theirs.dims();
+                let r = Tensor::<4>::from_data(
+                    TensorData::new(random(b * cout * ho * wo, seed + 4), [b, cout, ho, wo]),
+                    &dev,
+                );
+                if !tracked {
+                    assert_close(&what, &vec_of(ours), &vec_of(theirs));
+                    continue;
+                }
+                let xo = x.clone().require_grad();
+                let xt = x.clone().require_grad();
+                let go = (conv2d(&conv, xo.clone()) * r.clone()).sum().backward();
+                let gt = (conv.forward(xt.clone()) * r).sum().backward();
+                assert_close(&what, &vec_of(ours), &vec_of(theirs));
+                assert_close(
+                    &format!("{what} dx"),
+                    &vec_of(xo.grad(&go).expect("input gradient")),
+                    &vec_of(xt.grad(&gt).expect("input gradient")),
+                );
+                let w = conv.weight.val();
+                assert_close(
+                    &format!("{what} dw"),
+                    &vec_of(w.grad(&go).expect("weight gradient")),
+                    &vec_of(w.grad(&gt).expect("weight gradient")),
+                );
+                if let Some(bp) = &conv.bias {
+                    let bv = bp.val();
+                    assert_close(
+                        &format!("{what} db"),
+                        &vec_of(bv.grad(&go).expect("bias gradient")),
+                        &vec_of(bv.grad(&gt).expect("bias gradient")),
+                    );
+                }
+            }
+        }
+    }
+
+    /// One and two threads give the same bits (samples summed in order).
+    #[test]
+    fn threads_change_no_bit() {
+        let g = Geo {
+            cin: 4,
+            cout: 8,
+            kernel: [3, 3],
+            stride: [1, 1],
+            pad: [1, 1],
+            input: [10, 11],
+            output: [10, 11],
+        };
+        let (b, n_in, n_out) = (3usize, 4 * 110, 8 * 110);
+        let x = random(b * n_in, 1);
+        let w = random(8 * 4 * 9, 2);
+        let d = random(b * n_out, 3);
+        let pool = |t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        };
+        let one = pool(1).install(|| backward_host(&x, &w, &d, b, g, true));
+        let two = pool(2).install(|| backward_host(&x, &w, &d, b, g, true));
+        assert_eq!(one, two);
+        let f1 = pool(1).install(|| forward_host(&x[..n_in], &w, &[0.5; 8], 1, g));
+        let f2 = pool(2).install(|| forward_host(&x[..n_in], &w, &[0.5; 8], 1, g));
+        for (a, c) in f1.iter().zip(&f2) {
+            assert!((a - c).abs() <= 1e-5 * (1.0 + a.abs()));
+        }
+    }
+
+    #[test]
+    fn valid_range_by_hand() {
+        // w 5, pad 1, stride 1, kernel column 0: output 0 reads column -1 (outside).
+        assert_eq!(valid_range(0, 1, 1, 5, 5), (1, 5));
+        assert_eq!(valid_range(2, 1, 1, 5, 5), (0, 4));
+        assert_eq!(valid_range(1, 1, 1, 5, 5), (0, 5));
+        // stride 2, w 8, pad 1, wo 4: kx 0 -> columns 2 ox - 1: ox 1..4.
+        assert_eq!(valid_range(0, 1, 2, 8, 4), (1, 4));
+        assert_eq!(valid_range(2, 1, 2, 8, 4), (0, 4));
+    }
+}
