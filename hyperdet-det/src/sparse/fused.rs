@@ -14,7 +14,7 @@
 
 /// Whether the CPU runs the AVX-512 kernel (and `HYPERDET_NO_FUSED` is not set); detected
 /// once.
-fn avx512() -> bool {
+pub(crate) fn avx512() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| {
         #[cfg(target_arch = "x86_64")]

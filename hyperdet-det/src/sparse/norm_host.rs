@@ -35,15 +35,17 @@ const BLOCK: usize = 2048;
 
 /// Sums over the `n` rows of what `f(row, acc)` adds into a `width`-long accumulator, as
 /// block partials added in block order.
-fn row_sums(n: usize, width: usize, f: impl Fn(usize, &mut [f64]) + Sync) -> Vec<f64> {
+fn row_sums(
+    n: usize,
+    width: usize,
+    f: impl Fn(std::ops::Range<usize>, &mut [f64]) + Sync,
+) -> Vec<f64> {
     let blocks = n.div_ceil(BLOCK);
     let partials: Vec<Vec<f64>> = (0..blocks)
         .into_par_iter()
         .map(|b| {
             let mut acc = vec![0f64; width];
-            for row in b * BLOCK..((b + 1) * BLOCK).min(n) {
-                f(row, &mut acc);
-            }
+            f(b * BLOCK..((b + 1) * BLOCK).min(n), &mut acc);
             acc
         })
         .collect();
@@ -56,19 +58,119 @@ fn row_sums(n: usize, width: usize, f: impl Fn(usize, &mut [f64]) + Sync) -> Vec
     total
 }
 
+/// Defines `$name` as the loop `$body` compiled twice, for AVX-512F and for the baseline,
+/// picked at run time ([`super::fused::avx512`]); the loops are the same source, so both give
+/// the same bits (no fused multiply-adds are introduced: Rust does not contract `a * b + c`).
+macro_rules! multiversion {
+    ($(#[$m:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        $(#[$m])*
+        #[allow(clippy::too_many_arguments)]
+        fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments)]
+            fn imp($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f")]
+            #[allow(clippy::too_many_arguments)]
+            fn wide($($arg: $ty),*) {
+                imp($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            if super::fused::avx512() {
+                // SAFETY: AVX-512F was detected on this CPU.
+                return unsafe { wide($($arg),*) };
+            }
+            imp($($arg),*)
+        }
+    };
+}
+
+multiversion! {
+    /// `acc[ch] += x[r, ch]` over the rows of `x` (`c` columns).
+    fn sum_rows(x: &[f32], c: usize, acc: &mut [f64]) {
+        for row in x.chunks_exact(c) {
+            for (a, &v) in acc.iter_mut().zip(row) {
+                *a += v as f64;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `acc[ch] += (x[r, ch] - mean[ch])^2` over the rows of `x`.
+    fn sum_sq_rows(x: &[f32], c: usize, mean: &[f64], acc: &mut [f64]) {
+        for row in x.chunks_exact(c) {
+            for ((a, &v), m) in acc.iter_mut().zip(row).zip(mean) {
+                let d = v as f64 - m;
+                *a += d * d;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `out[r] = x[r] scale + shift`, row by row.
+    fn affine_rows(out: &mut [f32], x: &[f32], c: usize, scale: &[f32], shift: &[f32]) {
+        for (orow, xrow) in out.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+            for (((y, &v), &s), &t) in orow.iter_mut().zip(xrow).zip(scale).zip(shift) {
+                *y = v * s + t;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `acc_g += g`, `acc_gx += g xhat` over the rows (`xhat = (x - mean) inv`).
+    fn grad_sums_rows(
+        x: &[f32],
+        g: &[f32],
+        c: usize,
+        mean: &[f32],
+        inv: &[f32],
+        acc_g: &mut [f64],
+        acc_gx: &mut [f64],
+    ) {
+        for (xr, gr) in x.chunks_exact(c).zip(g.chunks_exact(c)) {
+            for ch in 0..c {
+                let xhat = (xr[ch] - mean[ch]) * inv[ch];
+                acc_g[ch] += gr[ch] as f64;
+                acc_gx[ch] += (gr[ch] * xhat) as f64;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `dx = k (g - mean_g - xhat mean_gx)` row by row.
+    fn dx_rows(
+        out: &mut [f32],
+        x: &[f32],
+        g: &[f32],
+        c: usize,
+        coef: [&[f32]; 5],
+    ) {
+        let [mean, inv, k, mean_g, mean_gx] = coef;
+        for ((orow, xr), gr) in out
+            .chunks_exact_mut(c)
+            .zip(x.chunks_exact(c))
+            .zip(g.chunks_exact(c))
+        {
+            for ch in 0..c {
+                let xhat = (xr[ch] - mean[ch]) * inv[ch];
+                orow[ch] = k[ch] * (gr[ch] - mean_g[ch] - xhat * mean_gx[ch]);
+            }
+        }
+    }
+}
+
 /// Batch statistics of `x` (`[n, c]`, row-major): mean and biased variance per channel.
 pub(crate) fn batch_stats(x: &[f32], n: usize, c: usize) -> (Vec<f32>, Vec<f32>) {
-    let sums = row_sums(n, c, |row, acc| {
-        for (a, &v) in acc.iter_mut().zip(&x[row * c..(row + 1) * c]) {
-            *a += v as f64;
-        }
+    let sums = row_sums(n, c, |rows, acc| {
+        sum_rows(&x[rows.start * c..rows.end * c], c, acc);
     });
     let mean: Vec<f64> = sums.iter().map(|s| s / n as f64).collect();
-    let sq = row_sums(n, c, |row, acc| {
-        for ((a, &v), m) in acc.iter_mut().zip(&x[row * c..(row + 1) * c]).zip(&mean) {
-            let d = v as f64 - m;
-            *a += d * d;
-        }
+    let sq = row_sums(n, c, |rows, acc| {
+        sum_sq_rows(&x[rows.start * c..rows.end * c], c, &mean, acc);
     });
     (
         mean.iter().map(|&m| m as f32).collect(),
@@ -81,13 +183,7 @@ pub(crate) fn affine(x: &[f32], c: usize, scale: &[f32], shift: &[f32]) -> Vec<f
     let mut out = vec![0f32; x.len()];
     out.par_chunks_mut(BLOCK * c)
         .zip(x.par_chunks(BLOCK * c))
-        .for_each(|(o, xi)| {
-            for (orow, xrow) in o.chunks_exact_mut(c).zip(xi.chunks_exact(c)) {
-                for (((y, &v), &s), &t) in orow.iter_mut().zip(xrow).zip(scale).zip(shift) {
-                    *y = v * s + t;
-                }
-            }
-        });
+        .for_each(|(o, xi)| affine_rows(o, xi, c, scale, shift));
     out
 }
 
@@ -130,15 +226,10 @@ pub(crate) fn backward(
     c: usize,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let inv = inv_std(var, eps);
-    let sums = row_sums(n, 2 * c, |row, acc| {
+    let sums = row_sums(n, 2 * c, |rows, acc| {
         let (acc_g, acc_gx) = acc.split_at_mut(c);
-        let xr = &x[row * c..(row + 1) * c];
-        let gr = &g[row * c..(row + 1) * c];
-        for ch in 0..c {
-            let xhat = (xr[ch] - mean[ch]) * inv[ch];
-            acc_g[ch] += gr[ch] as f64;
-            acc_gx[ch] += (gr[ch] * xhat) as f64;
-        }
+        let (a, b) = (rows.start * c, rows.end * c);
+        grad_sums_rows(&x[a..b], &g[a..b], c, mean, &inv, acc_g, acc_gx);
     });
     let dbeta: Vec<f32> = sums[..c].iter().map(|&s| s as f32).collect();
     let dgamma: Vec<f32> = sums[c..].iter().map(|&s| s as f32).collect();
@@ -148,18 +239,7 @@ pub(crate) fn backward(
     let mut dx = vec![0f32; x.len()];
     dx.par_chunks_mut(BLOCK * c)
         .zip(x.par_chunks(BLOCK * c).zip(g.par_chunks(BLOCK * c)))
-        .for_each(|(o, (xb, gb))| {
-            for ((orow, xr), gr) in o
-                .chunks_exact_mut(c)
-                .zip(xb.chunks_exact(c))
-                .zip(gb.chunks_exact(c))
-            {
-                for ch in 0..c {
-                    let xhat = (xr[ch] - mean[ch]) * inv[ch];
-                    orow[ch] = k[ch] * (gr[ch] - mean_g[ch] - xhat * mean_gx[ch]);
-                }
-            }
-        });
+        .for_each(|(o, (xb, gb))| dx_rows(o, xb, gb, c, [mean, &inv, &k, &mean_g, &mean_gx]));
     (dx, dgamma, dbeta)
 }
 
