@@ -183,8 +183,15 @@ fn col2im_add(dx: &mut [f32], col: &[f32], g: Geo) {
             let dst = &mut plane[iy as usize * w..(iy as usize + 1) * w];
             let src = &row[oy * wo..(oy + 1) * wo];
             let (lo, hi) = valid_range(kx, pw, sw, w, wo);
-            for ox in lo..hi {
-                dst[ox * sw + kx - pw] += src[ox];
+            if sw == 1 {
+                let d0 = lo + kx - pw;
+                for (d, s) in dst[d0..d0 + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
+                    *d += s;
+                }
+            } else {
+                for ox in lo..hi {
+                    dst[ox * sw + kx - pw] += src[ox];
+                }
             }
         }
     }
