@@ -17,7 +17,6 @@
 //! - [`eval`]: the TruckScenes (mAP / NDS) and OmniHD-Scenes (mAP / ODS) evaluation, pure Rust.
 
 pub mod augment;
-pub mod dense;
 pub mod eval;
 pub mod loss;
 pub mod model;

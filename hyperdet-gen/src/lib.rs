@@ -20,6 +20,7 @@
 //! holds burn's dense kernels against candle-core.
 
 pub mod consistency;
+pub mod dense;
 pub mod edm;
 pub mod flops;
 pub mod flow;

@@ -27,6 +27,8 @@ use burn::nn::{
 };
 use burn::tensor::{DType, Device, Int, Tensor, TensorData, activation};
 
+use crate::dense::conv2d;
+
 /// Number of views: 0 = BEV (x, y), 1 = front (y, z), 2 = side (x, z).
 pub const VIEWS: usize = 3;
 /// View index of the bird's-eye view.
@@ -253,9 +255,10 @@ impl ResBlock {
     }
 
     fn forward(&self, x: Tensor<4>, emb: &Tensor<2>) -> Tensor<4> {
-        let h = self
-            .in_conv
-            .forward(activation::silu(self.in_norm.forward(x.clone())));
+        let h = conv2d(
+            &self.in_conv,
+            activation::silu(self.in_norm.forward(x.clone())),
+        );
         let [b, c, _, _] = h.dims();
         let e = self
             .emb
@@ -264,11 +267,9 @@ impl ResBlock {
         let mut ss = e.chunk(2, 1).into_iter();
         let (scale, shift) = (ss.next().unwrap(), ss.next().unwrap());
         let h = self.out_norm.forward(h) * (scale + 1.0) + shift;
-        let h = self
-            .out_conv
-            .forward(self.dropout.forward(activation::silu(h)));
+        let h = conv2d(&self.out_conv, self.dropout.forward(activation::silu(h)));
         let skip = match &self.skip {
-            Some(s) => s.forward(x),
+            Some(s) => conv2d(s, x),
             None => x,
         };
         skip + h
@@ -298,7 +299,7 @@ impl AttentionBlock {
         let [b, c, h, w] = x.dims();
         let t = h * w;
         let hc = c / self.heads;
-        let qkv = self.qkv.forward(self.norm.forward(x.clone()));
+        let qkv = conv2d(&self.qkv, self.norm.forward(x.clone()));
         let mut it = qkv
             .reshape([b, 3, self.heads, hc, t])
             .chunk(3, 1)
@@ -310,7 +311,7 @@ impl AttentionBlock {
         let att = activation::softmax(att, 3);
         // out[:, s] = sum_t' weights[s, t'] v[:, t'].
         let out = v.matmul(att.swap_dims(2, 3)).reshape([b, c, h, w]);
-        x + self.proj.forward(out)
+        x + conv2d(&self.proj, out)
     }
 }
 
@@ -333,10 +334,10 @@ impl Block {
             x = a.forward(x);
         }
         if let Some(d) = &self.down {
-            x = d.forward(x);
+            x = conv2d(d, x);
         }
         if let Some(u) = &self.up {
-            x = u.forward(upsample_nearest2(x));
+            x = conv2d(u, upsample_nearest2(x));
         }
         x
     }
@@ -531,7 +532,7 @@ impl ConditionalNet for UNet {
     ) -> Result<Tensor<4>, NetError> {
         self.check(&x, &cond, &noise, views)?;
         let emb = self.embedding(noise, views);
-        let mut h = self.conv_in.forward(Tensor::cat(vec![x, cond], 1));
+        let mut h = conv2d(&self.conv_in, Tensor::cat(vec![x, cond], 1));
         let mut skips = vec![h.clone()];
         for b in &self.down {
             h = b.forward(h, &emb);
@@ -544,9 +545,10 @@ impl ConditionalNet for UNet {
             let s = skips.pop().expect("one skip per encoder block");
             h = b.forward(Tensor::cat(vec![h, s], 1), &emb);
         }
-        Ok(self
-            .out_conv
-            .forward(activation::silu(self.out_norm.forward(h))))
+        Ok(conv2d(
+            &self.out_conv,
+            activation::silu(self.out_norm.forward(h)),
+        ))
     }
 }
 

@@ -50,7 +50,7 @@ impl DenseCbr {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        activation::relu(self.bn.forward(crate::dense::conv2d(&self.conv, x)))
+        activation::relu(self.bn.forward(hyperdet_gen::dense::conv2d(&self.conv, x)))
     }
 }
 
@@ -86,7 +86,7 @@ impl DenseOut {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        crate::dense::conv2d(&self.out, self.hidden.forward(x))
+        hyperdet_gen::dense::conv2d(&self.out, self.hidden.forward(x))
     }
 }
 

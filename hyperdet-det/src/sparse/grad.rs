@@ -66,18 +66,7 @@ impl<const S: usize> std::fmt::Debug for ConvState<S> {
 #[derive(Debug)]
 struct SparseConvBackward<const S: usize>;
 
-/// A contiguous `f32` view of a Flex tensor (a copy only where it is a strided view).
-pub(crate) fn host_f32(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
-    match t.as_slice::<f32>() {
-        Some(s) => std::borrow::Cow::Borrowed(s),
-        None => std::borrow::Cow::Owned(
-            t.to_contiguous()
-                .into_data()
-                .try_into_vec::<f32>()
-                .expect("an f32 tensor"),
-        ),
-    }
-}
+pub(crate) use hyperdet_gen::dense::host_f32;
 
 fn flex(v: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(v, shape))

@@ -32,7 +32,6 @@ pub use bev::merge_to_bev;
 pub use conv::{ConvSpec, Formulation, SparseConv, SparseConvConfig};
 pub use error::SparseError;
 pub use geometry::{ConvGeometry, ConvKind};
-pub(crate) use grad::host_f32;
 pub use norm::{SparseBatchNorm, SparseBatchNormConfig};
 pub use rules::{RuleBook, RuleCache};
 pub use sites::Sites;

@@ -1,6 +1,7 @@
-//! Dense 2D convolution on host buffers for CenterPoint's BEV backbone and heads: `im2col`
+//! Dense 2D convolution on host buffers for the generator's UNet and CenterPoint's BEV backbone
+//! and heads: `im2col`
 //! plus one `gemm` per sample, recorded as one operation of burn's autodiff graph on the CPU
-//! backend (Flex), like the sparse layers ([`crate::sparse`]). burn 0.22's CPU convolution runs
+//! backend (Flex), like the detectors' sparse layers (`hyperdet_det::sparse`). burn 0.22's CPU convolution runs
 //! 2D convolutions through its 3D kernel and computes the input gradient as a transposed 3D
 //! convolution; in the CenterPoint training profile those were the largest items.
 //!
@@ -29,7 +30,18 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
-use crate::sparse::host_f32;
+/// A contiguous `f32` view of a Flex tensor (a copy only where it is a strided view).
+pub fn host_f32(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(
+            t.to_contiguous()
+                .into_data()
+                .try_into_vec::<f32>()
+                .expect("an f32 tensor"),
+        ),
+    }
+}
 
 /// The geometry of one convolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
