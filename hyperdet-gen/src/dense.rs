@@ -14,8 +14,10 @@
 //!   input cell it was read from).
 //!
 //! The forward keeps only `x` for the backward (`col_b` is unfolded again there). Samples run
-//! in parallel; their weight gradients are summed in sample order, so the thread count changes
-//! no bit. Other devices, dtypes, dilations, groups or `Same` padding take burn's layer.
+//! in parallel (a lone sample runs on one thread: the `gemm` crate's own threading, and
+//! splitting the output channels over two threads, each measured slower than one thread on
+//! CenterPoint's BEV sizes, e.g. its forward at 2 threads 72-74 and 84-85 ms against 63-67 ms);
+//! their weight gradients are summed in sample order, so the thread count changes no bit. Other devices, dtypes, dilations, groups or `Same` padding take burn's layer.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::{
@@ -210,8 +212,7 @@ fn col2im_add(dx: &mut [f32], col: &[f32], g: Geo) {
 }
 
 /// `dst[m x n] (+)= op(a) op(b)` with the row-major conventions of the sparse host kernels
-/// (a transposed operand stored as its transpose), multithreaded inside when `threads`.
-#[allow(clippy::too_many_arguments)]
+/// (a transposed operand stored as its transpose), on the calling thread.
 fn gemm(
     dst: &mut [f32],
     a: &[f32],
@@ -220,7 +221,6 @@ fn gemm(
     b_t: bool,
     [m, k, n]: [usize; 3],
     accumulate: bool,
-    threads: usize,
 ) {
     assert!(dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
     if m == 0 || n == 0 {
@@ -234,11 +234,6 @@ fn gemm(
     }
     let (a_cs, a_rs) = if a_t { (m, 1) } else { (1, k) };
     let (b_cs, b_rs) = if b_t { (k, 1) } else { (1, n) };
-    let par = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
     // SAFETY: the three pointers address matrices of the asserted sizes inside live slices,
     // with the strides of their row-major storage (or of its transpose); `dst` is borrowed
     // mutably, so it overlaps neither input; `gemm` reads `dst` only when accumulating.
@@ -262,16 +257,9 @@ fn gemm(
             false,
             false,
             false,
-            par,
+            gemm::Parallelism::None,
         );
     }
-}
-
-/// Threads a single sample's products may use (the rest of the pool when samples do not
-/// fill it).
-fn inner_threads(batch: usize) -> usize {
-    let t = rayon::current_num_threads();
-    if batch >= t { 1 } else { t / batch.max(1) }
 }
 
 /// `[batch, cout, ho, wo]` from `x [batch, cin, h, w]`, `w [cout, cin, kh, kw]`, `bias [cout]`.
@@ -279,21 +267,11 @@ fn forward_host(x: &[f32], w: &[f32], bias: &[f32], batch: usize, g: Geo) -> Vec
     let in_len = g.cin * g.input[0] * g.input[1];
     let out_len = g.cout * g.n();
     let mut out = vec![0.0f32; batch * out_len];
-    let inner = inner_threads(batch);
     out.par_chunks_mut(out_len.max(1))
         .zip(x.par_chunks(in_len.max(1)))
         .for_each(|(o, xb)| {
             let col = im2col(xb, g);
-            gemm(
-                o,
-                w,
-                false,
-                &col,
-                false,
-                [g.cout, g.k(), g.n()],
-                false,
-                inner,
-            );
+            gemm(o, w, false, &col, false, [g.cout, g.k(), g.n()], false);
             for (row, &b) in o.chunks_exact_mut(g.n()).zip(bias) {
                 for v in row {
                     *v += b;
@@ -314,7 +292,6 @@ fn backward_host(
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let in_len = g.cin * g.input[0] * g.input[1];
     let out_len = g.cout * g.n();
-    let inner = inner_threads(batch);
     let sample = |b: usize, dxb: Option<&mut [f32]>| {
         let xb = &x[b * in_len..(b + 1) * in_len];
         let db = &dout[b * out_len..(b + 1) * out_len];
@@ -328,7 +305,6 @@ fn backward_host(
             true,
             [g.cout, g.n(), g.k()],
             false,
-            inner,
         );
         let dbias: Vec<f32> = db
             .chunks_exact(g.n())
@@ -336,16 +312,7 @@ fn backward_host(
             .collect();
         if let Some(dxb) = dxb {
             let mut dcol = vec![0.0f32; g.k() * g.n()];
-            gemm(
-                &mut dcol,
-                w,
-                true,
-                db,
-                false,
-                [g.k(), g.cout, g.n()],
-                false,
-                inner,
-            );
+            gemm(&mut dcol, w, true, db, false, [g.k(), g.cout, g.n()], false);
             col2im_add(dxb, &dcol, g);
         }
         (dw, dbias)
