@@ -34,6 +34,12 @@ pub(crate) fn supported(c_dst: usize) -> bool {
     matches!(c_dst, 16 | 32 | 64 | 128) && avx512()
 }
 
+/// Whether every index is below `n` (a maximum, which vectorises, rather than a
+/// short-circuiting scan, which does not).
+fn below(idx: &[u32], n: usize) -> bool {
+    idx.iter().copied().max().is_none_or(|m| (m as usize) < n)
+}
+
 /// `out[to[p]] += src[from[p]] w` for every pair, `src` rows of `c_src` columns, `w`
 /// `[c_src, c_dst]` row-major, `out` rows of `c_dst` columns. `to` must not repeat a row
 /// (one offset's outputs are distinct); `from` may.
@@ -55,7 +61,7 @@ pub(crate) fn add_pairs(
     let n_src = src.len() / c_src.max(1);
     let n_dst = out.len() / c_dst;
     assert!(
-        from.iter().all(|&i| (i as usize) < n_src) && to.iter().all(|&o| (o as usize) < n_dst),
+        below(from, n_src) && below(to, n_dst),
         "add_pairs: a row index out of range"
     );
     if from.is_empty() || c_src == 0 {
@@ -185,7 +191,7 @@ pub(crate) fn weight_grad_pairs(
     let n_src = src.len() / c_src.max(1);
     let n_grad = grad.len() / c_dst;
     assert!(
-        from.iter().all(|&i| (i as usize) < n_src) && to.iter().all(|&o| (o as usize) < n_grad),
+        below(from, n_src) && below(to, n_grad),
         "weight_grad_pairs: a row index out of range"
     );
     if from.is_empty() || c_src == 0 {
