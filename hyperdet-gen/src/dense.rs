@@ -211,9 +211,15 @@ fn col2im_add(dx: &mut [f32], col: &[f32], g: Geo) {
     }
 }
 
-/// `dst[m x n] (+)= op(a) op(b)` with the row-major conventions of the sparse host kernels
-/// (a transposed operand stored as its transpose), on the calling thread.
-fn gemm(
+/// `dst[m x n] = op(a) op(b)` (or `dst += ...`), `op(a)` `[m x k]` and `op(b)` `[k x n]`, where
+/// a transposed operand is stored row-major as its transpose (`a` as `[k x m]`, `b` as
+/// `[n x k]`); `dst` row-major and contiguous; on the calling thread, with the `gemm` crate
+/// (the kernels burn's CPU backend uses). Also the product of the sparse host kernels
+/// (`hyperdet_det::sparse`).
+///
+/// # Panics
+/// If a slice is shorter than its matrix.
+pub fn gemm_into(
     dst: &mut [f32],
     a: &[f32],
     a_t: bool,
@@ -222,7 +228,10 @@ fn gemm(
     [m, k, n]: [usize; 3],
     accumulate: bool,
 ) {
-    assert!(dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
+    assert!(
+        dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n,
+        "gemm_into: buffers smaller than [{m} x {k}] x [{k} x {n}]"
+    );
     if m == 0 || n == 0 {
         return;
     }
@@ -271,7 +280,7 @@ fn forward_host(x: &[f32], w: &[f32], bias: &[f32], batch: usize, g: Geo) -> Vec
         .zip(x.par_chunks(in_len.max(1)))
         .for_each(|(o, xb)| {
             let col = im2col(xb, g);
-            gemm(o, w, false, &col, false, [g.cout, g.k(), g.n()], false);
+            gemm_into(o, w, false, &col, false, [g.cout, g.k(), g.n()], false);
             for (row, &b) in o.chunks_exact_mut(g.n()).zip(bias) {
                 for v in row {
                     *v += b;
@@ -297,7 +306,7 @@ fn backward_host(
         let db = &dout[b * out_len..(b + 1) * out_len];
         let col = im2col(xb, g);
         let mut dw = vec![0.0f32; g.cout * g.k()];
-        gemm(
+        gemm_into(
             &mut dw,
             db,
             false,
@@ -312,7 +321,7 @@ fn backward_host(
             .collect();
         if let Some(dxb) = dxb {
             let mut dcol = vec![0.0f32; g.k() * g.n()];
-            gemm(&mut dcol, w, true, db, false, [g.k(), g.cout, g.n()], false);
+            gemm_into(&mut dcol, w, true, db, false, [g.k(), g.cout, g.n()], false);
             col2im_add(dxb, &dcol, g);
         }
         (dw, dbias)

@@ -40,6 +40,30 @@ fn below(idx: &[u32], n: usize) -> bool {
     idx.iter().copied().max().is_none_or(|m| (m as usize) < n)
 }
 
+/// The checks both kernels make before reading memory unchecked: a kernel for `c_dst`, pair
+/// lists of one length, indices inside their buffers' `rows`, a weight block of `block`
+/// values; `false` where there is nothing to do.
+///
+/// # Panics
+/// Where a check fails.
+fn check(
+    what: &str,
+    from: &[u32],
+    to: &[u32],
+    [rows_from, rows_to]: [usize; 2],
+    block: usize,
+    [c_src, c_dst]: [usize; 2],
+) -> bool {
+    assert!(supported(c_dst), "{what}: no kernel for {c_dst} columns");
+    assert_eq!(from.len(), to.len(), "{what}: pair lists differ");
+    assert!(block >= c_src * c_dst, "{what}: weight block too short");
+    assert!(
+        below(from, rows_from) && below(to, rows_to),
+        "{what}: a row index out of range"
+    );
+    !from.is_empty() && c_src > 0
+}
+
 /// `out[to[p]] += src[from[p]] w` for every pair, `src` rows of `c_src` columns, `w`
 /// `[c_src, c_dst]` row-major, `out` rows of `c_dst` columns. `to` must not repeat a row
 /// (one offset's outputs are distinct); `from` may.
@@ -55,16 +79,8 @@ pub(crate) fn add_pairs(
     to: &[u32],
     [c_src, c_dst]: [usize; 2],
 ) {
-    assert!(supported(c_dst), "add_pairs: no kernel for {c_dst} columns");
-    assert_eq!(from.len(), to.len(), "add_pairs: pair lists differ");
-    assert!(w.len() >= c_src * c_dst, "add_pairs: weight too short");
-    let n_src = src.len() / c_src.max(1);
-    let n_dst = out.len() / c_dst;
-    assert!(
-        below(from, n_src) && below(to, n_dst),
-        "add_pairs: a row index out of range"
-    );
-    if from.is_empty() || c_src == 0 {
+    let rows = [src.len() / c_src.max(1), out.len() / c_dst.max(1)];
+    if !check("add_pairs", from, to, rows, w.len(), [c_src, c_dst]) {
         return;
     }
     #[cfg(target_arch = "x86_64")]
@@ -179,22 +195,15 @@ pub(crate) fn weight_grad_pairs(
     to: &[u32],
     [c_src, c_dst]: [usize; 2],
 ) {
-    assert!(
-        supported(c_dst),
-        "weight_grad_pairs: no kernel for {c_dst} columns"
-    );
-    assert_eq!(from.len(), to.len(), "weight_grad_pairs: pair lists differ");
-    assert!(
-        dw.len() >= c_src * c_dst,
-        "weight_grad_pairs: gradient too short"
-    );
-    let n_src = src.len() / c_src.max(1);
-    let n_grad = grad.len() / c_dst;
-    assert!(
-        below(from, n_src) && below(to, n_grad),
-        "weight_grad_pairs: a row index out of range"
-    );
-    if from.is_empty() || c_src == 0 {
+    let rows = [src.len() / c_src.max(1), grad.len() / c_dst.max(1)];
+    if !check(
+        "weight_grad_pairs",
+        from,
+        to,
+        rows,
+        dw.len(),
+        [c_src, c_dst],
+    ) {
         return;
     }
     #[cfg(target_arch = "x86_64")]

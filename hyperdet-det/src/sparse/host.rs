@@ -16,68 +16,10 @@
 //! gather, `gemm` and scatter-add, and the weight gradient of each offset as one fused
 //! kernel over its pairs (no gathered copies).
 
+use hyperdet_gen::dense::gemm_into;
+
 use super::fused;
 use super::rules::HostRule;
-
-/// `dst[m x n] = op(a) op(b)` (or `dst += ...`), `op(a)` `[m x k]` and `op(b)` `[k x n]`, where
-/// a transposed operand is stored row-major as its transpose (`a` as `[k x m]`, `b` as
-/// `[n x k]`); `dst` row-major and contiguous.
-///
-/// # Panics
-/// If a slice is shorter than its matrix.
-fn gemm_into(
-    dst: &mut [f32],
-    a: &[f32],
-    a_transposed: bool,
-    b: &[f32],
-    b_transposed: bool,
-    [m, k, n]: [usize; 3],
-    accumulate: bool,
-) {
-    assert!(
-        dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n,
-        "gemm_into: buffers smaller than [{m} x {k}] x [{k} x {n}]"
-    );
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            dst[..m * n].fill(0.0);
-        }
-        return;
-    }
-    // (column stride, row stride) of each operand as stored.
-    let (a_cs, a_rs) = if a_transposed { (m, 1) } else { (1, k) };
-    let (b_cs, b_rs) = if b_transposed { (k, 1) } else { (1, n) };
-    // SAFETY: the three pointers address matrices of the asserted sizes inside live slices,
-    // with the strides of their row-major storage (or of its transpose); `dst` is borrowed
-    // mutably, so it overlaps neither input. `gemm` computes dst = alpha * dst + beta * a b,
-    // reading dst only when `read_dst` is set.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.as_ptr(),
-            a_cs as isize,
-            a_rs as isize,
-            b.as_ptr(),
-            b_cs as isize,
-            b_rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
 
 /// Which way a rule book is run: the layer (gather input rows, scatter into output rows,
 /// `W_k`) or its input gradient (gather output rows, scatter into input rows, `W_k^T`).
