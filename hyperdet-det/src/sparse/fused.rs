@@ -356,6 +356,16 @@ mod tests {
             .collect()
     }
 
+    fn assert_close(got: &[f32], want: &[f64], what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}: lengths");
+        for (k, (a, b)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (f64::from(*a) - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                "[{k}] ({what}): {a} vs {b}"
+            );
+        }
+    }
+
     /// Against the sum written out in `f64`, at every width with a kernel, with pair counts
     /// that leave partial tiles, input widths that are not multiples of anything, repeated
     /// inputs, and output rows that already hold values.
@@ -395,12 +405,7 @@ mod tests {
             }
             let mut got = base.clone();
             add_pairs(&mut got, &src, &w, &from, &to, [c_src, c_dst]);
-            for (k, (a, b)) in got.iter().zip(&want).enumerate() {
-                assert!(
-                    (f64::from(*a) - b).abs() <= 1e-5 * (1.0 + b.abs()),
-                    "[{k}] ({c_src} -> {c_dst}, {np} pairs): {a} vs {b}"
-                );
-            }
+            assert_close(&got, &want, &format!("{c_src} -> {c_dst}, {np} pairs"));
         }
     }
 
@@ -436,12 +441,7 @@ mod tests {
             }
             let mut got = base.clone();
             weight_grad_pairs(&mut got, &src, &grad, &from, &to, [c_src, c_dst]);
-            for (k, (a, b)) in got.iter().zip(&want).enumerate() {
-                assert!(
-                    (f64::from(*a) - b).abs() <= 1e-5 * (1.0 + b.abs()),
-                    "[{k}] ({c_src} x {c_dst}, {np} pairs): {a} vs {b}"
-                );
-            }
+            assert_close(&got, &want, &format!("{c_src} x {c_dst}, {np} pairs"));
         }
     }
 
