@@ -554,7 +554,7 @@ mod tests {
         }
     }
 
-    /// One and two threads give the same bits (samples summed in order).
+    /// One and two threads give the same bits, forward and backward (samples summed in order).
     #[test]
     fn threads_change_no_bit() {
         let g = Geo {
@@ -579,10 +579,11 @@ mod tests {
         let one = pool(1).install(|| backward_host(&x, &w, &d, b, g, true));
         let two = pool(2).install(|| backward_host(&x, &w, &d, b, g, true));
         assert_eq!(one, two);
-        let f1 = pool(1).install(|| forward_host(&x[..n_in], &w, &[0.5; 8], 1, g));
-        let f2 = pool(2).install(|| forward_host(&x[..n_in], &w, &[0.5; 8], 1, g));
-        for (a, c) in f1.iter().zip(&f2) {
-            assert!((a - c).abs() <= 1e-5 * (1.0 + a.abs()));
+        for batch in [1, 3] {
+            let xs = &x[..batch * n_in];
+            let f1 = pool(1).install(|| forward_host(xs, &w, &[0.5; 8], batch, g));
+            let f2 = pool(2).install(|| forward_host(xs, &w, &[0.5; 8], batch, g));
+            assert_eq!(f1, f2, "forward, batch {batch}");
         }
     }
 
