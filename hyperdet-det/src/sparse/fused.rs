@@ -356,6 +356,15 @@ mod tests {
             .collect()
     }
 
+    /// `np` pairs over `n_from` and `n_to` rows (inputs repeat; outputs are distinct while
+    /// `np <= n_to`, as 11 and 70 are coprime).
+    fn pair_lists(np: usize, n_from: usize, n_to: usize) -> (Vec<u32>, Vec<u32>) {
+        (
+            (0..np).map(|p| ((p * 37 + 5) % n_from) as u32).collect(),
+            (0..np).map(|p| ((p * 11 + 3) % n_to) as u32).collect(),
+        )
+    }
+
     fn assert_close(got: &[f32], want: &[f64], what: &str) {
         assert_eq!(got.len(), want.len(), "{what}: lengths");
         for (k, (a, b)) in got.iter().zip(want).enumerate() {
@@ -387,8 +396,7 @@ mod tests {
             let (n_src, n_dst) = (90usize, 70usize);
             let src = values(n_src * c_src, 1);
             let w = values(c_src * c_dst, 2);
-            let from: Vec<u32> = (0..np).map(|p| ((p * 37 + 5) % n_src) as u32).collect();
-            let to: Vec<u32> = (0..np).map(|p| ((p * 11 + 3) % n_dst) as u32).collect();
+            let (from, to) = pair_lists(np, n_src, n_dst);
             let mut distinct = to.clone();
             distinct.sort_unstable();
             distinct.dedup();
@@ -427,8 +435,7 @@ mod tests {
             let (n_src, n_grad) = (90usize, 70usize);
             let src = values(n_src * c_src, 4);
             let grad = values(n_grad * c_dst, 5);
-            let from: Vec<u32> = (0..np).map(|p| ((p * 37 + 5) % n_src) as u32).collect();
-            let to: Vec<u32> = (0..np).map(|p| ((p * 11 + 3) % n_grad) as u32).collect();
+            let (from, to) = pair_lists(np, n_src, n_grad);
             let base = values(c_src * c_dst, 6);
             let mut want: Vec<f64> = base.iter().map(|&v| f64::from(v)).collect();
             for (&i, &o) in from.iter().zip(&to) {
