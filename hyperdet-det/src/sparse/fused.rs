@@ -1,37 +1,72 @@
 //! The per-offset products of [`super::host`] fused: `out[to[p]] += src[from[p]] W` for every
-//! pair `p` of one kernel offset, as one register-tiled AVX-512 kernel that reads the `src`
-//! rows where they lie (no gathered copy), keeps a tile of `R` pairs x `16 V` output columns in
-//! registers over the whole reduction (the weight, `c_src x 16 V`, stays in L1 and each of its
-//! rows is loaded once per tile), and adds the tile into its output rows (no product buffer,
-//! no separate scatter pass). The `gemm` crate's AVX-512 kernels need nightly Rust, so on
-//! stable it multiplies with AVX2; this kernel uses AVX-512F intrinsics (stable since Rust
-//! 1.89) behind runtime detection. The weight gradient of an offset, `dW += src[from]^T
-//! grad[to]`, is fused the same way ([`weight_grad_pairs`]).
+//! pair `p` of one kernel offset, as one register-tiled kernel that reads the `src` rows where
+//! they lie (no gathered copy), keeps a tile of pairs x output columns in registers over the
+//! whole reduction (the weight, `c_src x c_dst`, stays in L1 and each of its rows is loaded
+//! once per tile), and adds the tile into its output rows (no product buffer, no separate
+//! scatter pass). The weight gradient of an offset, `dW += src[from]^T grad[to]`, is fused the
+//! same way ([`weight_grad_pairs`]).
 //!
-//! Output widths of 16, 32, 64 and 128 columns have kernels; other widths, CPUs without
-//! AVX-512F and `HYPERDET_NO_FUSED` set (an A/B switch for measurements) report
+//! Two instruction sets have kernels, picked at run time ([`isa`]): AVX-512F (tiles of `R`
+//! pairs x `16 V` columns in up to 24 of the 32 registers; the `gemm` crate's own AVX-512
+//! kernels need nightly Rust, so on stable it multiplies with AVX2) and AVX2 + FMA (tiles of 6
+//! pairs x 16 columns in 12 of the 16 registers, the output taken in panels of 16 columns),
+//! for CPUs without AVX-512 such as AMD Zen 2/3 and older Intel parts.
+//!
+//! Output widths of 16, 32, 64 and 128 columns have kernels; other widths, CPUs without either
+//! instruction set and `HYPERDET_NO_FUSED` set (an A/B switch for measurements) report
 //! [`supported`] false, and the caller gathers, multiplies with `gemm` and scatters.
+//! `HYPERDET_FUSED=avx2` picks the AVX2 kernels on a CPU that has AVX-512 (measurements).
 
-/// Whether the CPU runs the AVX-512 kernel (and `HYPERDET_NO_FUSED` is not set); detected
-/// once.
-pub(crate) fn avx512() -> bool {
-    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+/// An instruction set with kernels here.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Isa {
+    /// AVX-512F.
+    Avx512,
+    /// AVX2 and FMA.
+    Avx2,
+}
+
+/// The instruction sets this CPU runs, best first.
+fn available() -> Vec<Isa> {
+    let mut v = Vec::new();
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            v.push(Isa::Avx512);
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            v.push(Isa::Avx2);
+        }
+    }
+    v
+}
+
+/// The kernels this process runs: the best instruction set of the CPU, AVX2 where
+/// `HYPERDET_FUSED=avx2` asks for it (and the CPU has it), none where `HYPERDET_NO_FUSED` is
+/// set; detected once.
+pub(crate) fn isa() -> Option<Isa> {
+    static ON: std::sync::OnceLock<Option<Isa>> = std::sync::OnceLock::new();
     *ON.get_or_init(|| {
-        #[cfg(target_arch = "x86_64")]
-        {
-            std::env::var_os("HYPERDET_NO_FUSED").is_none()
-                && std::arch::is_x86_feature_detected!("avx512f")
+        if std::env::var_os("HYPERDET_NO_FUSED").is_some() {
+            return None;
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            false
+        let have = available();
+        if std::env::var("HYPERDET_FUSED").is_ok_and(|v| v == "avx2") && have.contains(&Isa::Avx2) {
+            return Some(Isa::Avx2);
         }
+        have.first().copied()
     })
 }
 
 /// Whether [`add_pairs`] runs for an output of `c_dst` columns on this CPU.
 pub(crate) fn supported(c_dst: usize) -> bool {
-    matches!(c_dst, 16 | 32 | 64 | 128) && avx512()
+    width_ok(c_dst) && isa().is_some()
+}
+
+/// Whether the kernels cover `c_dst` columns.
+fn width_ok(c_dst: usize) -> bool {
+    matches!(c_dst, 16 | 32 | 64 | 128)
 }
 
 /// Whether every index is below `n` (a maximum, which vectorises, rather than a
@@ -54,7 +89,7 @@ fn check(
     block: usize,
     [c_src, c_dst]: [usize; 2],
 ) -> bool {
-    assert!(supported(c_dst), "{what}: no kernel for {c_dst} columns");
+    assert!(width_ok(c_dst), "{what}: no kernel for {c_dst} columns");
     assert_eq!(from.len(), to.len(), "{what}: pair lists differ");
     assert!(block >= c_src * c_dst, "{what}: weight block too short");
     assert!(
@@ -77,22 +112,38 @@ pub(crate) fn add_pairs(
     w: &[f32],
     from: &[u32],
     to: &[u32],
+    c: [usize; 2],
+) {
+    let isa = isa().expect("add_pairs: no fused kernels on this CPU");
+    add_pairs_on(isa, out, src, w, from, to, c);
+}
+
+/// [`add_pairs`] with the kernels of `isa`, which the CPU must have.
+fn add_pairs_on(
+    isa: Isa,
+    out: &mut [f32],
+    src: &[f32],
+    w: &[f32],
+    from: &[u32],
+    to: &[u32],
     [c_src, c_dst]: [usize; 2],
 ) {
     let rows = [src.len() / c_src.max(1), out.len() / c_dst.max(1)];
     if !check("add_pairs", from, to, rows, w.len(), [c_src, c_dst]) {
         return;
     }
+    assert!(available().contains(&isa), "add_pairs: no {isa:?} here");
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F was detected (`supported`); every index was checked against its
+    // SAFETY: the instruction set was detected; every index was checked against its
     // buffer's rows and `w` holds `c_src x c_dst` values (asserted above).
     unsafe {
-        match c_dst {
-            16 => tiles::<1, 16>(out, src, w, from, to, c_src),
-            32 => tiles::<2, 12>(out, src, w, from, to, c_src),
-            64 => tiles::<4, 6>(out, src, w, from, to, c_src),
-            128 => tiles::<8, 3>(out, src, w, from, to, c_src),
-            _ => unreachable!("width checked by `supported`"),
+        match (isa, c_dst) {
+            (Isa::Avx512, 16) => tiles::<1, 16>(out, src, w, from, to, c_src),
+            (Isa::Avx512, 32) => tiles::<2, 12>(out, src, w, from, to, c_src),
+            (Isa::Avx512, 64) => tiles::<4, 6>(out, src, w, from, to, c_src),
+            (Isa::Avx512, 128) => tiles::<8, 3>(out, src, w, from, to, c_src),
+            (Isa::Avx2, _) => avx2::add_pairs(out, src, w, from, to, [c_src, c_dst]),
+            _ => unreachable!("width checked by `check`"),
         }
     }
 }
@@ -193,6 +244,20 @@ pub(crate) fn weight_grad_pairs(
     grad: &[f32],
     from: &[u32],
     to: &[u32],
+    c: [usize; 2],
+) {
+    let isa = isa().expect("weight_grad_pairs: no fused kernels on this CPU");
+    weight_grad_pairs_on(isa, dw, src, grad, from, to, c);
+}
+
+/// [`weight_grad_pairs`] with the kernels of `isa`, which the CPU must have.
+fn weight_grad_pairs_on(
+    isa: Isa,
+    dw: &mut [f32],
+    src: &[f32],
+    grad: &[f32],
+    from: &[u32],
+    to: &[u32],
     [c_src, c_dst]: [usize; 2],
 ) {
     let rows = [src.len() / c_src.max(1), grad.len() / c_dst.max(1)];
@@ -206,16 +271,21 @@ pub(crate) fn weight_grad_pairs(
     ) {
         return;
     }
+    assert!(
+        available().contains(&isa),
+        "weight_grad_pairs: no {isa:?} here"
+    );
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F was detected (`supported`); every index was checked against its
+    // SAFETY: the instruction set was detected; every index was checked against its
     // buffer's rows and `dw` holds `c_src x c_dst` values (asserted above).
     unsafe {
-        match c_dst {
-            16 => wgrad::<1, 16>(dw, src, grad, from, to, c_src),
-            32 => wgrad::<2, 8>(dw, src, grad, from, to, c_src),
-            64 => wgrad::<4, 4>(dw, src, grad, from, to, c_src),
-            128 => wgrad::<8, 2>(dw, src, grad, from, to, c_src),
-            _ => unreachable!("width checked by `supported`"),
+        match (isa, c_dst) {
+            (Isa::Avx512, 16) => wgrad::<1, 16>(dw, src, grad, from, to, c_src),
+            (Isa::Avx512, 32) => wgrad::<2, 8>(dw, src, grad, from, to, c_src),
+            (Isa::Avx512, 64) => wgrad::<4, 4>(dw, src, grad, from, to, c_src),
+            (Isa::Avx512, 128) => wgrad::<8, 2>(dw, src, grad, from, to, c_src),
+            (Isa::Avx2, _) => avx2::weight_grad(dw, src, grad, from, to, [c_src, c_dst]),
+            _ => unreachable!("width checked by `check`"),
         }
     }
 }
@@ -327,6 +397,183 @@ unsafe fn tiles<const V: usize, const R: usize>(
     unreachable!("no AVX-512 off x86-64")
 }
 
+/// The AVX2 + FMA kernels: 8-lane registers, 16 of them, so a tile is 6 pairs (or, for the
+/// weight gradient, 6 input channels) x one panel of 16 output columns: 12 accumulators, the
+/// panel's two weight (or gradient) registers and the broadcast. Wider outputs run panel after
+/// panel over the same tile, whose source rows stay in L1.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::{
+        __m256, _mm256_add_ps, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_setzero_ps,
+        _mm256_storeu_ps,
+    };
+
+    /// Pairs (or input channels) per tile.
+    const R: usize = 6;
+
+    /// Calls `$f::<n>($args)` for the remainder `n` in `1..R` (nothing for 0).
+    macro_rules! rest {
+        ($n:expr, $f:ident($($a:expr),*)) => {
+            match $n {
+                0 => {}
+                1 => $f::<1>($($a),*),
+                2 => $f::<2>($($a),*),
+                3 => $f::<3>($($a),*),
+                4 => $f::<4>($($a),*),
+                5 => $f::<5>($($a),*),
+                _ => unreachable!("a remainder below R"),
+            }
+        };
+    }
+
+    /// [`super::add_pairs`] for `c_dst` a multiple of 16.
+    ///
+    /// # Safety
+    /// AVX2 and FMA must be available; every index must be a row of its buffer (`src` rows of
+    /// `c_src` columns, `out` rows of `c_dst`); `w` must hold `c_src x c_dst` values.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn add_pairs(
+        out: &mut [f32],
+        src: &[f32],
+        w: &[f32],
+        from: &[u32],
+        to: &[u32],
+        [c_src, c_dst]: [usize; 2],
+    ) {
+        let whole = from.len() - from.len() % R;
+        // SAFETY: forwarded from the caller.
+        unsafe {
+            for p in (0..whole).step_by(R) {
+                pair_tile::<R>(out, src, w, &from[p..p + R], &to[p..p + R], c_src, c_dst);
+            }
+            let (f, t) = (&from[whole..], &to[whole..]);
+            rest!(f.len(), pair_tile(out, src, w, f, t, c_src, c_dst));
+        }
+    }
+
+    /// `N` pairs, every panel: the reduction over `c_src` in registers, then
+    /// `out[to[r]] += acc[r]`.
+    ///
+    /// # Safety
+    /// As [`add_pairs`]; `from` and `to` hold `N` indices.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn pair_tile<const N: usize>(
+        out: &mut [f32],
+        src: &[f32],
+        w: &[f32],
+        from: &[u32],
+        to: &[u32],
+        c_src: usize,
+        c_dst: usize,
+    ) {
+        let mut rows = [std::ptr::null::<f32>(); N];
+        for (r, row) in rows.iter_mut().enumerate() {
+            // SAFETY: `from[r]` is a row of `src`.
+            *row = unsafe { src.as_ptr().add(from[r] as usize * c_src) };
+        }
+        let op = out.as_mut_ptr();
+        for col in (0..c_dst).step_by(16) {
+            let mut acc: [[__m256; 2]; N] = [[_mm256_setzero_ps(); 2]; N];
+            // SAFETY: column `col + 15 < c_dst` of row `c < c_src` of `w`, column `c` of a
+            // row of `src`, columns `col..col + 16` of a row of `out`.
+            unsafe {
+                let wp = w.as_ptr().add(col);
+                for c in 0..c_src {
+                    let w0 = _mm256_loadu_ps(wp.add(c * c_dst));
+                    let w1 = _mm256_loadu_ps(wp.add(c * c_dst + 8));
+                    for (r, accr) in acc.iter_mut().enumerate() {
+                        let a = _mm256_set1_ps(*rows[r].add(c));
+                        accr[0] = _mm256_fmadd_ps(a, w0, accr[0]);
+                        accr[1] = _mm256_fmadd_ps(a, w1, accr[1]);
+                    }
+                }
+                for (r, accr) in acc.iter().enumerate() {
+                    let d = op.add(to[r] as usize * c_dst + col);
+                    _mm256_storeu_ps(d, _mm256_add_ps(_mm256_loadu_ps(d), accr[0]));
+                    let d = d.add(8);
+                    _mm256_storeu_ps(d, _mm256_add_ps(_mm256_loadu_ps(d), accr[1]));
+                }
+            }
+        }
+    }
+
+    /// [`super::weight_grad_pairs`] for `c_dst` a multiple of 16.
+    ///
+    /// # Safety
+    /// As [`add_pairs`], `grad` in place of `out` and `dw` of `w`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn weight_grad(
+        dw: &mut [f32],
+        src: &[f32],
+        grad: &[f32],
+        from: &[u32],
+        to: &[u32],
+        [c_src, c_dst]: [usize; 2],
+    ) {
+        let whole = c_src - c_src % R;
+        for (f, t) in from
+            .chunks(super::WGRAD_CHUNK)
+            .zip(to.chunks(super::WGRAD_CHUNK))
+        {
+            for col in (0..c_dst).step_by(16) {
+                let at = [c_src, c_dst, col];
+                // SAFETY: forwarded from the caller.
+                unsafe {
+                    for c0 in (0..whole).step_by(R) {
+                        grad_tile::<R>(dw, src, grad, f, t, at, c0);
+                    }
+                    rest!(c_src - whole, grad_tile(dw, src, grad, f, t, at, whole));
+                }
+            }
+        }
+    }
+
+    /// Rows `c0..c0 + N` x columns `col..col + 16` of `dw` in registers, over the pairs.
+    ///
+    /// # Safety
+    /// As [`weight_grad`]; `c0 + N <= c_src`, `col + 16 <= c_dst`.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn grad_tile<const N: usize>(
+        dw: &mut [f32],
+        src: &[f32],
+        grad: &[f32],
+        from: &[u32],
+        to: &[u32],
+        [c_src, c_dst, col]: [usize; 3],
+        c0: usize,
+    ) {
+        let dp = dw.as_mut_ptr();
+        let mut acc: [[__m256; 2]; N] = [[_mm256_setzero_ps(); 2]; N];
+        // SAFETY: rows `c0 + r < c_src` of `dw`, columns `col..col + 16`; row `o` of `grad`
+        // and columns `c0..c0 + N` of row `i` of `src`.
+        unsafe {
+            for (r, accr) in acc.iter_mut().enumerate() {
+                let d = dp.add((c0 + r) * c_dst + col);
+                accr[0] = _mm256_loadu_ps(d);
+                accr[1] = _mm256_loadu_ps(d.add(8));
+            }
+            for (&i, &o) in from.iter().zip(to) {
+                let g = grad.as_ptr().add(o as usize * c_dst + col);
+                let x = src.as_ptr().add(i as usize * c_src + c0);
+                let g0 = _mm256_loadu_ps(g);
+                let g1 = _mm256_loadu_ps(g.add(8));
+                for (r, accr) in acc.iter_mut().enumerate() {
+                    let a = _mm256_set1_ps(*x.add(r));
+                    accr[0] = _mm256_fmadd_ps(a, g0, accr[0]);
+                    accr[1] = _mm256_fmadd_ps(a, g1, accr[1]);
+                }
+            }
+            for (r, accr) in acc.iter().enumerate() {
+                let d = dp.add((c0 + r) * c_dst + col);
+                _mm256_storeu_ps(d, accr[0]);
+                _mm256_storeu_ps(d.add(8), accr[1]);
+            }
+        }
+    }
+}
+
 /// `w [K, cin, cout]` with each block transposed, `[K, cout, cin]` (the weight an input
 /// gradient multiplies with).
 pub(crate) fn transposed_blocks(w: &[f32], [kvol, cin, cout]: [usize; 3]) -> Vec<f32> {
@@ -380,19 +627,23 @@ mod tests {
     /// inputs, and output rows that already hold values.
     #[test]
     fn add_pairs_equals_the_written_out_sum() {
-        if !avx512() {
-            eprintln!("no AVX-512F here: the kernel is not run");
-            return;
+        let isas = available();
+        if isas.is_empty() {
+            eprintln!("no AVX-512F or AVX2 here: the kernels are not run");
         }
-        for (c_src, c_dst, np) in [
-            (5usize, 16usize, 37usize),
-            (16, 16, 16),
-            (16, 32, 25),
-            (32, 64, 61),
-            (64, 128, 20),
-            (3, 64, 1),
-            (128, 32, 13),
-        ] {
+        for (isa, (c_src, c_dst, np)) in isas.iter().flat_map(|&i| {
+            [
+                (5usize, 16usize, 37usize),
+                (16, 16, 16),
+                (16, 32, 25),
+                (32, 64, 61),
+                (64, 128, 20),
+                (3, 64, 1),
+                (128, 32, 13),
+                (128, 128, 7),
+            ]
+            .map(|c| (i, c))
+        }) {
             let (n_src, n_dst) = (90usize, 70usize);
             let src = values(n_src * c_src, 1);
             let w = values(c_src * c_dst, 2);
@@ -412,8 +663,12 @@ mod tests {
                 }
             }
             let mut got = base.clone();
-            add_pairs(&mut got, &src, &w, &from, &to, [c_src, c_dst]);
-            assert_close(&got, &want, &format!("{c_src} -> {c_dst}, {np} pairs"));
+            add_pairs_on(isa, &mut got, &src, &w, &from, &to, [c_src, c_dst]);
+            assert_close(
+                &got,
+                &want,
+                &format!("{isa:?} {c_src} -> {c_dst}, {np} pairs"),
+            );
         }
     }
 
@@ -421,17 +676,18 @@ mod tests {
     /// sides, a gradient that already holds values.
     #[test]
     fn weight_grad_pairs_equals_the_written_out_sum() {
-        if !avx512() {
-            return;
-        }
-        for (c_src, c_dst, np) in [
-            (5usize, 16usize, 300usize),
-            (16, 16, 129),
-            (16, 32, 40),
-            (64, 64, 257),
-            (7, 128, 3),
-            (128, 32, 1),
-        ] {
+        for (isa, (c_src, c_dst, np)) in available().iter().flat_map(|&i| {
+            [
+                (5usize, 16usize, 300usize),
+                (16, 16, 129),
+                (16, 32, 40),
+                (64, 64, 257),
+                (7, 128, 3),
+                (128, 32, 1),
+                (13, 64, 130),
+            ]
+            .map(|c| (i, c))
+        }) {
             let (n_src, n_grad) = (90usize, 70usize);
             let src = values(n_src * c_src, 4);
             let grad = values(n_grad * c_dst, 5);
@@ -447,33 +703,37 @@ mod tests {
                 }
             }
             let mut got = base.clone();
-            weight_grad_pairs(&mut got, &src, &grad, &from, &to, [c_src, c_dst]);
-            assert_close(&got, &want, &format!("{c_src} x {c_dst}, {np} pairs"));
+            weight_grad_pairs_on(isa, &mut got, &src, &grad, &from, &to, [c_src, c_dst]);
+            assert_close(
+                &got,
+                &want,
+                &format!("{isa:?} {c_src} x {c_dst}, {np} pairs"),
+            );
         }
     }
 
     #[test]
     fn bad_indices_and_widths_are_refused() {
-        if !avx512() {
-            return;
+        for isa in available() {
+            let run = |to: Vec<u32>, c_dst: usize| {
+                std::panic::catch_unwind(move || {
+                    let mut out = vec![0.0f32; 2 * c_dst];
+                    add_pairs_on(
+                        isa,
+                        &mut out,
+                        &[1.0; 8],
+                        &vec![1.0; 4 * c_dst],
+                        &[0, 1],
+                        &to,
+                        [4, c_dst],
+                    );
+                    out
+                })
+            };
+            assert!(run(vec![0, 1], 16).is_ok());
+            assert!(run(vec![0, 2], 16).is_err(), "an output row out of range");
+            assert!(run(vec![0, 1], 24).is_err(), "no kernel for 24 columns");
         }
-        let run = |to: Vec<u32>, c_dst: usize| {
-            std::panic::catch_unwind(move || {
-                let mut out = vec![0.0f32; 2 * c_dst];
-                add_pairs(
-                    &mut out,
-                    &[1.0; 8],
-                    &vec![1.0; 4 * c_dst],
-                    &[0, 1],
-                    &to,
-                    [4, c_dst],
-                );
-                out
-            })
-        };
-        assert!(run(vec![0, 1], 16).is_ok());
-        assert!(run(vec![0, 2], 16).is_err(), "an output row out of range");
-        assert!(run(vec![0, 1], 24).is_err(), "no kernel for 24 columns");
         assert!(!supported(24) && !supported(8));
     }
 

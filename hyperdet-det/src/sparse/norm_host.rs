@@ -58,8 +58,8 @@ fn row_sums(
     total
 }
 
-/// Defines `$name` as the loop `$body` compiled twice, for AVX-512F and for the baseline,
-/// picked at run time ([`super::fused::avx512`]); the loops are the same source, so both give
+/// Defines `$name` as the loop `$body` compiled three times, for AVX-512F, for AVX2 and for
+/// the baseline, picked at run time ([`super::fused::isa`]); the loops are the same source, so both give
 /// the same bits (no fused multiply-adds are introduced: Rust does not contract `a * b + c`).
 macro_rules! multiversion {
     ($(#[$m:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
@@ -76,9 +76,18 @@ macro_rules! multiversion {
                 imp($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]
-            if super::fused::avx512() {
+            #[target_feature(enable = "avx2")]
+            #[allow(clippy::too_many_arguments)]
+            fn avx2($($arg: $ty),*) {
+                imp($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            match super::fused::isa() {
                 // SAFETY: AVX-512F was detected on this CPU.
-                return unsafe { wide($($arg),*) };
+                Some(super::fused::Isa::Avx512) => return unsafe { wide($($arg),*) },
+                // SAFETY: AVX2 was detected on this CPU.
+                Some(super::fused::Isa::Avx2) => return unsafe { avx2($($arg),*) },
+                None => {}
             }
             imp($($arg),*)
         }
