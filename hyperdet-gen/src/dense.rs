@@ -118,17 +118,15 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         return out;
     }
     // A plain CPU tensor (an autodiff one that reached here must keep its graph: burn's layer).
-    if x.clone().try_into_primitive::<Flex>().is_ok() {
+    // Its operands read where they lie (no copies).
+    if let (Ok(xp), Ok(wp), Ok(bp)) = (
+        x.clone().try_into_primitive::<Flex>(),
+        weight.try_into_primitive::<Flex>(),
+        bias.try_into_primitive::<Flex>(),
+    ) {
         let [b, ..] = x.dims();
         let dev = x.device();
-        let (Ok(xs), Ok(ws), Ok(bs)) = (
-            x.clone().into_data().try_into_vec::<f32>(),
-            weight.into_data().try_into_vec::<f32>(),
-            bias.into_data().try_into_vec::<f32>(),
-        ) else {
-            return conv.forward(x);
-        };
-        let out = forward_host(&xs, &ws, &bs, b, geo);
+        let out = forward_host(&host_f32(&xp), &host_f32(&wp), &host_f32(&bp), b, geo);
         let [ho, wo] = geo.output;
         return Tensor::from_data(TensorData::new(out, [b, cout, ho, wo]), &dev);
     }

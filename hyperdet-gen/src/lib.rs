@@ -8,6 +8,7 @@
 //! Modules, in the order data flows:
 //! - [`views`]: a cloud -> three binary occupancy views (BEV x-y, front y-z, side x-z), batches;
 //! - [`unet`]: the conditional ADM-style UNet `F(x, noise label; condition, view)`;
+//! - [`dense`], [`norm`]: its convolutions and group norms as host passes on the CPU;
 //! - [`noise`]: seeded Gaussian draws from a caller-owned RNG;
 //! - [`edm`]: EDM preconditioning, loss weighting, Karras schedule, Heun sampler (Karras et al. 2022);
 //! - [`flow`]: flow matching on the straight path, Euler sampler (Lipman et al. 2023);
@@ -16,7 +17,7 @@
 //! - [`recovery`]: thresholded views -> voxels -> generated points with inherited attributes;
 //! - [`quality`]: generated foreground vs pseudo-radar target foreground (Table 3 metrics).
 //!
-//! No command trains these yet (`hyperdet train-gen` is not written). `tests/burn_vs_candle.rs`
+//! `hyperdet train-gen`, `distill` and `enhance` drive them. `tests/burn_vs_candle.rs`
 //! holds burn's dense kernels against candle-core.
 
 pub mod consistency;
@@ -25,6 +26,7 @@ pub mod edm;
 pub mod flops;
 pub mod flow;
 pub mod noise;
+pub mod norm;
 pub mod quality;
 pub mod recovery;
 pub mod unet;

@@ -28,6 +28,7 @@ use burn::nn::{
 use burn::tensor::{DType, Device, Int, Tensor, TensorData, activation};
 
 use crate::dense::conv2d;
+use crate::norm::group_norm_act;
 
 /// Number of views: 0 = BEV (x, y), 1 = front (y, z), 2 = side (x, z).
 pub const VIEWS: usize = 3;
@@ -257,7 +258,7 @@ impl ResBlock {
     fn forward(&self, x: Tensor<4>, emb: &Tensor<2>) -> Tensor<4> {
         let h = conv2d(
             &self.in_conv,
-            activation::silu(self.in_norm.forward(x.clone())),
+            group_norm_act(&self.in_norm, x.clone(), None, true),
         );
         let [b, c, _, _] = h.dims();
         let e = self
@@ -266,8 +267,8 @@ impl ResBlock {
             .reshape([b, 2 * c, 1, 1]);
         let mut ss = e.chunk(2, 1).into_iter();
         let (scale, shift) = (ss.next().unwrap(), ss.next().unwrap());
-        let h = self.out_norm.forward(h) * (scale + 1.0) + shift;
-        let h = conv2d(&self.out_conv, self.dropout.forward(activation::silu(h)));
+        let h = group_norm_act(&self.out_norm, h, Some((scale, shift)), true);
+        let h = conv2d(&self.out_conv, self.dropout.forward(h));
         let skip = match &self.skip {
             Some(s) => conv2d(s, x),
             None => x,
@@ -299,7 +300,10 @@ impl AttentionBlock {
         let [b, c, h, w] = x.dims();
         let t = h * w;
         let hc = c / self.heads;
-        let qkv = conv2d(&self.qkv, self.norm.forward(x.clone()));
+        let qkv = conv2d(
+            &self.qkv,
+            group_norm_act(&self.norm, x.clone(), None, false),
+        );
         let mut it = qkv
             .reshape([b, 3, self.heads, hc, t])
             .chunk(3, 1)
@@ -547,7 +551,7 @@ impl ConditionalNet for UNet {
         }
         Ok(conv2d(
             &self.out_conv,
-            activation::silu(self.out_norm.forward(h)),
+            group_norm_act(&self.out_norm, h, None, true),
         ))
     }
 }
