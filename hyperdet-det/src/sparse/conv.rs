@@ -19,10 +19,11 @@
 //! A submanifold layer's centre offset maps every site to itself; the rule-book forms compute
 //! it as one plain `x W_centre` product and leave it out of the pairs.
 
+use burn::backend::Flex;
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::Initializer;
-use burn::tensor::{IndexingUpdateOp, Tensor};
+use burn::tensor::{DType, IndexingUpdateOp, Tensor};
 
 use super::error::SparseError;
 use super::geometry::{ConvGeometry, ConvKind};
@@ -370,15 +371,18 @@ fn per_offset_host<const S: usize>(
     let [n_in, cin] = x.dims();
     let [_, _, cout] = weight.dims();
     let device = x.device();
-    let (Ok(xs), Ok(ws)) = (
-        x.clone().into_data().try_into_vec::<f32>(),
-        weight.clone().into_data().try_into_vec::<f32>(),
+    // The operands read where they lie (no copies).
+    let f32s = x.dtype() == DType::F32 && weight.dtype() == DType::F32;
+    let (true, Ok(xp), Ok(wp)) = (
+        f32s,
+        x.clone().try_into_primitive::<Flex>(),
+        weight.clone().try_into_primitive::<Flex>(),
     ) else {
         return per_offset(x, weight, rules);
     };
     let out = super::host::per_offset(
-        &xs,
-        &ws,
+        &super::grad::host_f32(&xp),
+        &super::grad::host_f32(&wp),
         [n_in, cin, cout],
         rules.out_len(),
         rules.geometry().identity_offset(),
