@@ -18,6 +18,7 @@ pub mod blocks;
 pub mod centerpoint;
 pub mod config;
 pub mod decode;
+mod row_heads;
 pub mod target;
 pub mod voxelnext;
 

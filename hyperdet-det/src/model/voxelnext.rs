@@ -87,14 +87,21 @@ impl VoxelNeXt {
             .map(|(&b, c)| [b as i32, c[0], c[1]])
             .collect();
         let f = bev.features().clone();
-        let heads = self
-            .heads
-            .iter()
-            .map(|h| {
-                let (hm, reg) = h.forward(f.clone());
-                HeadOutput { hm, reg }
-            })
-            .collect();
+        // Inference on the CPU: every chain in one host pass; else chain by chain.
+        let heads = match super::row_heads::forward(&self.heads, &f) {
+            Some(outs) => outs
+                .into_iter()
+                .map(|(hm, reg)| HeadOutput { hm, reg })
+                .collect(),
+            None => self
+                .heads
+                .iter()
+                .map(|h| {
+                    let (hm, reg) = h.forward(f.clone());
+                    HeadOutput { hm, reg }
+                })
+                .collect(),
+        };
         Ok(NetOutput {
             cells: BevCells {
                 rows,

@@ -42,13 +42,20 @@ fn available() -> Vec<Isa> {
     v
 }
 
+/// Whether `HYPERDET_NO_FUSED` is set: the fused kernels and the other host passes that
+/// replace a chain of tensor operations (VoxelNeXt's inference heads) are off; read once.
+pub(crate) fn disabled() -> bool {
+    static OFF: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *OFF.get_or_init(|| std::env::var_os("HYPERDET_NO_FUSED").is_some())
+}
+
 /// The kernels this process runs: the best instruction set of the CPU, AVX2 where
 /// `HYPERDET_FUSED=avx2` asks for it (and the CPU has it), none where `HYPERDET_NO_FUSED` is
 /// set; detected once.
 pub(crate) fn isa() -> Option<Isa> {
     static ON: std::sync::OnceLock<Option<Isa>> = std::sync::OnceLock::new();
     *ON.get_or_init(|| {
-        if std::env::var_os("HYPERDET_NO_FUSED").is_some() {
+        if disabled() {
             return None;
         }
         let have = available();

@@ -17,7 +17,7 @@
 pub mod bev;
 pub mod conv;
 pub mod error;
-mod fused;
+pub(crate) mod fused;
 pub mod geometry;
 mod grad;
 pub mod hash;
