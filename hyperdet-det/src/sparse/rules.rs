@@ -81,7 +81,7 @@ impl<const S: usize> RuleBook<S> {
             // A submanifold layer's output shares the input's sites (and so its cache entries).
             ConvKind::Submanifold => (Arc::clone(input), submanifold_table(input, &disp)),
             ConvKind::Regular => {
-                let (sites, table) = regular_rules(input, &geometry, &disp, out_shape)?;
+                let (sites, table) = regular_rules(input, &geometry, out_shape)?;
                 (Arc::new(sites), table)
             }
         };
@@ -163,21 +163,27 @@ impl<const S: usize> RuleBook<S> {
             let sentinel = self.in_len as u32;
             let nb = &self.neighbours;
             let out_len = self.out_len();
-            let scan = |offset: usize| {
-                let mut input = Vec::new();
-                let mut output = Vec::new();
-                for o in 0..out_len {
-                    let r = nb[o * k + offset];
-                    if r != sentinel {
-                        input.push(r);
-                        output.push(o as u32);
+            // One pass over the table's rows for a set of offsets (a pass per offset would
+            // read every cache line of the table once per offset).
+            let scan = |offsets: &[usize]| {
+                let mut rules: Vec<HostRule> = offsets
+                    .iter()
+                    .map(|&offset| HostRule {
+                        offset,
+                        input: Vec::new(),
+                        output: Vec::new(),
+                    })
+                    .collect();
+                for (o, row) in nb.chunks_exact(k).take(out_len).enumerate() {
+                    for r in rules.iter_mut() {
+                        let v = row[r.offset];
+                        if v != sentinel {
+                            r.input.push(v);
+                            r.output.push(o as u32);
+                        }
                     }
                 }
-                HostRule {
-                    offset,
-                    input,
-                    output,
-                }
+                rules
             };
             let mirrored = identity == Some(k / 2) && self.out_sites.len() == self.in_len && {
                 let d = self.geometry.displacements();
@@ -188,10 +194,11 @@ impl<const S: usize> RuleBook<S> {
             } else {
                 (0..k).filter(|&o| Some(o) != identity).collect()
             };
-            let mut rules: Vec<HostRule> = if nb.len() >= 1 << 14 {
-                scanned.into_par_iter().map(scan).collect()
+            let mut rules: Vec<HostRule> = if nb.len() >= 1 << 14 && !scanned.is_empty() {
+                let per_thread = scanned.len().div_ceil(rayon::current_num_threads());
+                scanned.par_chunks(per_thread).flat_map_iter(scan).collect()
             } else {
-                scanned.into_iter().map(scan).collect()
+                scan(&scanned)
             };
             if mirrored {
                 let mirror = |r: &HostRule| {
@@ -320,27 +327,65 @@ fn submanifold_table<const S: usize>(input: &Sites<S>, disp: &[[i64; S]]) -> Vec
 fn regular_rules<const S: usize>(
     input: &Sites<S>,
     geometry: &ConvGeometry<S>,
-    disp: &[[i64; S]],
     out_shape: [usize; S],
 ) -> Result<(Sites<S>, Vec<u32>), SparseError> {
     let packing = Packing::new(out_shape, input.batch_size())?;
+    if geometry.kernel.iter().any(|&k| k > MAX_TAPS) {
+        return Err(SparseError::BadParameter {
+            what: "kernel_size of a regular sparse conv (at most 16 per axis)",
+            value: format!("{:?}", geometry.kernel),
+        });
+    }
     let k = geometry.kernel_volume();
+    // Per axis, the kernel taps that reach an output cell from input coordinate `c`
+    // (`o * stride + k * dilation - padding = c`), then every combination of them: S x kernel
+    // divisions per input site instead of S x kernel volume. Offsets are row-major over the
+    // kernel ([`ConvGeometry::kernel_indices`]).
+    let taps = |c: i32, axis: usize, found: &mut [(usize, i32); MAX_TAPS]| -> usize {
+        let mut n = 0;
+        for ka in 0..geometry.kernel[axis] {
+            let t = i64::from(c) - disp_axis(geometry, axis, ka);
+            let s = geometry.stride[axis] as i64;
+            if t >= 0 && t % s == 0 && t / s < out_shape[axis] as i64 {
+                found[n] = (ka, (t / s) as i32);
+                n += 1;
+            }
+        }
+        n
+    };
     let candidates = |(i, (b, c)): (usize, (&u32, &[i32; S]))| {
         let mut found = Vec::new();
-        'offsets: for (off, d) in disp.iter().enumerate() {
-            let mut o = [0i32; S];
+        let mut per_axis = [[(0usize, 0i32); MAX_TAPS]; S];
+        let mut count = [0usize; S];
+        for axis in 0..S {
+            count[axis] = taps(c[axis], axis, &mut per_axis[axis]);
+            if count[axis] == 0 {
+                return found;
+            }
+        }
+        let mut at = [0usize; S];
+        loop {
+            let (mut o, mut off) = ([0i32; S], 0usize);
             for axis in 0..S {
-                // o * stride + d = c  =>  o = (c - d) / stride where that divides.
-                let t = i64::from(c[axis]) - d[axis];
-                let s = geometry.stride[axis] as i64;
-                if t < 0 || t % s != 0 || t / s >= out_shape[axis] as i64 {
-                    continue 'offsets;
-                }
-                o[axis] = (t / s) as i32;
+                let (ka, oa) = per_axis[axis][at[axis]];
+                o[axis] = oa;
+                off = off * geometry.kernel[axis] + ka;
             }
             found.push((packing.pack(*b, o), i as u32, off as u32));
+            // The next combination (the last axis fastest).
+            let mut axis = S;
+            loop {
+                if axis == 0 {
+                    return found;
+                }
+                axis -= 1;
+                at[axis] += 1;
+                if at[axis] < count[axis] {
+                    break;
+                }
+                at[axis] = 0;
+            }
         }
-        found
     };
     let mut hits: Vec<(u64, u32, u32)> = if input.len() >= 1 << 10 {
         input
@@ -373,6 +418,15 @@ fn regular_rules<const S: usize>(
     }
     let sites = Sites::from_keys(&keys, packing, out_shape, input.batch_size());
     Ok((sites, table))
+}
+
+/// Taps per axis the regular-rule search keeps on the stack (larger kernels are refused by
+/// [`regular_rules`]).
+const MAX_TAPS: usize = 16;
+
+/// The input displacement of kernel tap `ka` along `axis` of a regular layer.
+fn disp_axis<const S: usize>(g: &ConvGeometry<S>, axis: usize, ka: usize) -> i64 {
+    ka as i64 * g.dilation[axis] as i64 - g.padding[axis] as i64
 }
 
 /// The rule books of one forward pass, keyed by `(indice key, input sites)`; shared by every
@@ -569,6 +623,94 @@ mod tests {
             got,
             vec![(0, [0, 0]), (0, [2, 2]), (1, [1, 1]), (1, [1, 2])]
         );
+    }
+
+    /// Regular layers against a scan over every output cell and tap (`input = o * stride +
+    /// k * dilation - padding`): random 3D sites over three batches, odd and even kernels,
+    /// strides 1-3, padding and dilation, anisotropic; and a kernel beyond the stack taps is
+    /// an error.
+    #[test]
+    fn regular_rules_match_a_scan_on_random_sites() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let shape = [6usize, 11, 9];
+        let mut rows: Vec<[i32; 4]> = Vec::new();
+        while rows.len() < 300 {
+            let r = [
+                rng.random_range(0..3),
+                rng.random_range(0..shape[0] as i32),
+                rng.random_range(0..shape[1] as i32),
+                rng.random_range(0..shape[2] as i32),
+            ];
+            if !rows.contains(&r) {
+                rows.push(r);
+            }
+        }
+        let sites = Arc::new(Sites::<3>::from_bzyx(&rows, shape, 3).unwrap());
+        for (k, st, p, dil) in [
+            (vec![3usize], vec![2usize], vec![1usize], vec![1usize]),
+            (vec![2], vec![2], vec![0], vec![1]),
+            (vec![3, 2, 3], vec![1, 2, 3], vec![0, 1, 2], vec![1, 1, 2]),
+            (vec![1], vec![1], vec![0], vec![1]),
+        ] {
+            let g = ConvGeometry::<3>::resolve(ConvKind::Regular, &k, &st, &p, &dil).unwrap();
+            let book = RuleBook::build(&sites, g).unwrap();
+            let out_shape = g.output_shape(shape).unwrap();
+            let taps = g.kernel_indices();
+            let n_in = rows.len() as u32;
+            let at = |b: i32, c: [i64; 3]| {
+                rows.iter()
+                    .position(|r| r[0] == b && (0..3).all(|a| i64::from(r[a + 1]) == c[a]))
+                    .map_or(n_in, |v| v as u32)
+            };
+            // Every output cell some input reaches, in (batch, z, y, x) order, with its taps.
+            let mut want_sites = Vec::new();
+            let mut want_table = Vec::new();
+            for b in 0..3 {
+                for oz in 0..out_shape[0] as i64 {
+                    for oy in 0..out_shape[1] as i64 {
+                        for ox in 0..out_shape[2] as i64 {
+                            let o = [oz, oy, ox];
+                            let row: Vec<u32> = taps
+                                .iter()
+                                .map(|t| {
+                                    let mut c = [0i64; 3];
+                                    for a in 0..3 {
+                                        c[a] = o[a] * g.stride[a] as i64
+                                            + t[a] * g.dilation[a] as i64
+                                            - g.padding[a] as i64;
+                                    }
+                                    at(b, c)
+                                })
+                                .collect();
+                            if row.iter().any(|&v| v != n_in) {
+                                want_sites.push((b as u32, [oz as i32, oy as i32, ox as i32]));
+                                want_table.extend(row);
+                            }
+                        }
+                    }
+                }
+            }
+            let out = book.out_sites();
+            let got_sites: Vec<(u32, [i32; 3])> = out
+                .batch()
+                .iter()
+                .copied()
+                .zip(out.coords().iter().copied())
+                .collect();
+            assert_eq!(got_sites, want_sites, "k {k:?} s {st:?}: output sites");
+            assert_eq!(
+                book.neighbours(),
+                &want_table[..],
+                "k {k:?} s {st:?}: table"
+            );
+        }
+        let big = ConvGeometry::<3>::resolve(ConvKind::Regular, &[17], &[1], &[0], &[1]).unwrap();
+        let wide = Arc::new(Sites::<3>::from_bzyx(&[[0, 20, 20, 20]], [40, 40, 40], 1).unwrap());
+        assert!(matches!(
+            RuleBook::build(&wide, big),
+            Err(SparseError::BadParameter { .. })
+        ));
     }
 
     #[test]
