@@ -529,15 +529,13 @@ mod tests {
         }
     }
 
-    /// The table against a scan over all rows, on random 3D sites in unsorted row order,
-    /// three batches, sites on every face of a small grid, kernels 3, 5 (dilated) and 1.
-    #[test]
-    fn submanifold_table_matches_a_scan_on_random_sites() {
+    /// `n` distinct `[batch, z, y, x]` rows over three batches of a `shape` grid, in the
+    /// order drawn (unsorted).
+    fn random_rows(seed: u64, shape: [usize; 3], n: usize) -> Vec<[i32; 4]> {
         use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let shape = [5usize, 9, 7];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut rows: Vec<[i32; 4]> = Vec::new();
-        while rows.len() < 400 {
+        while rows.len() < n {
             let r = [
                 rng.random_range(0..3),
                 rng.random_range(0..shape[0] as i32),
@@ -548,6 +546,15 @@ mod tests {
                 rows.push(r);
             }
         }
+        rows
+    }
+
+    /// The table against a scan over all rows, on random 3D sites in unsorted row order,
+    /// three batches, sites on every face of a small grid, kernels 3, 5 (dilated) and 1.
+    #[test]
+    fn submanifold_table_matches_a_scan_on_random_sites() {
+        let shape = [5usize, 9, 7];
+        let rows = random_rows(3, shape, 400);
         let sites = Arc::new(Sites::<3>::from_bzyx(&rows, shape, 3).unwrap());
         for (k, dilation) in [(3usize, 1usize), (5, 2), (1, 1)] {
             let g = ConvGeometry::<3>::resolve(
@@ -631,21 +638,8 @@ mod tests {
     /// an error.
     #[test]
     fn regular_rules_match_a_scan_on_random_sites() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let shape = [6usize, 11, 9];
-        let mut rows: Vec<[i32; 4]> = Vec::new();
-        while rows.len() < 300 {
-            let r = [
-                rng.random_range(0..3),
-                rng.random_range(0..shape[0] as i32),
-                rng.random_range(0..shape[1] as i32),
-                rng.random_range(0..shape[2] as i32),
-            ];
-            if !rows.contains(&r) {
-                rows.push(r);
-            }
-        }
+        let rows = random_rows(5, shape, 300);
         let sites = Arc::new(Sites::<3>::from_bzyx(&rows, shape, 3).unwrap());
         for (k, st, p, dil) in [
             (vec![3usize], vec![2usize], vec![1usize], vec![1usize]),
