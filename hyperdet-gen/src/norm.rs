@@ -219,9 +219,8 @@ mod tests {
     }
 
     /// Against burn's own `GroupNorm`, `* (1 + scale) + shift` and `silu` composed, on a plain
-    /// CPU tensor (the host pass runs: checked by the output differing from the input's
-    /// layout only through the arithmetic) with an affine layer whose gamma and beta are not
-    /// the identity, one and several samples, with and without scale-shift and SiLU.
+    /// CPU tensor (the host pass is asserted to run) with an affine layer whose gamma and beta
+    /// are not the identity, one and several samples, with and without scale-shift and SiLU.
     #[test]
     fn equals_burns_layers_composed() {
         let d = Device::flex();
