@@ -26,20 +26,31 @@ pub(crate) enum Isa {
     Avx2,
 }
 
-/// The instruction sets this CPU runs, best first.
-fn available() -> Vec<Isa> {
-    let mut v = Vec::new();
+/// Whether this CPU runs `isa` (std caches the detection).
+fn has(isa: Isa) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            v.push(Isa::Avx512);
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            v.push(Isa::Avx2);
+        match isa {
+            Isa::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            Isa::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
         }
     }
-    v
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = isa;
+        false
+    }
+}
+
+/// The instruction sets this CPU runs, best first.
+fn available() -> Vec<Isa> {
+    [Isa::Avx512, Isa::Avx2]
+        .into_iter()
+        .filter(|&i| has(i))
+        .collect()
 }
 
 /// Whether `HYPERDET_NO_FUSED` is set: the fused kernels and the other host passes that
@@ -139,7 +150,7 @@ fn add_pairs_on(
     if !check("add_pairs", from, to, rows, w.len(), [c_src, c_dst]) {
         return;
     }
-    assert!(available().contains(&isa), "add_pairs: no {isa:?} here");
+    assert!(has(isa), "add_pairs: no {isa:?} here");
     #[cfg(target_arch = "x86_64")]
     // SAFETY: the instruction set was detected; every index was checked against its
     // buffer's rows and `w` holds `c_src x c_dst` values (asserted above).
@@ -278,10 +289,7 @@ fn weight_grad_pairs_on(
     ) {
         return;
     }
-    assert!(
-        available().contains(&isa),
-        "weight_grad_pairs: no {isa:?} here"
-    );
+    assert!(has(isa), "weight_grad_pairs: no {isa:?} here");
     #[cfg(target_arch = "x86_64")]
     // SAFETY: the instruction set was detected; every index was checked against its
     // buffer's rows and `dw` holds `c_src x c_dst` values (asserted above).
