@@ -140,28 +140,31 @@ fn im2col(x: &[f32], g: Geo) -> Vec<f32> {
     let [kh, kw] = g.kernel;
     let [sh, sw] = g.stride;
     let [ph, pw] = g.pad;
-    let mut col = vec![0.0f32; g.k() * g.n()];
-    for (r, row) in col.chunks_exact_mut(g.n()).enumerate() {
+    // Appended in order, so that each value is written once (a zeroed buffer would write
+    // every value twice; only the padding is zero).
+    let mut col = Vec::with_capacity(g.k() * g.n());
+    for r in 0..g.k() {
         let (ci, ky, kx) = (r / (kh * kw), (r / kw) % kh, r % kw);
         let plane = &x[ci * h * w..(ci + 1) * h * w];
+        let (lo, hi) = valid_range(kx, pw, sw, w, wo);
         for oy in 0..ho {
             let iy = (oy * sh + ky) as isize - ph as isize;
-            if iy < 0 || iy >= h as isize {
+            if iy < 0 || iy >= h as isize || lo >= hi {
+                col.resize(col.len() + wo, 0.0);
                 continue;
             }
             let src = &plane[iy as usize * w..(iy as usize + 1) * w];
-            let dst = &mut row[oy * wo..(oy + 1) * wo];
-            let (lo, hi) = valid_range(kx, pw, sw, w, wo);
+            col.resize(col.len() + lo, 0.0);
             if sw == 1 {
                 let s0 = lo + kx - pw;
-                dst[lo..hi].copy_from_slice(&src[s0..s0 + (hi - lo)]);
+                col.extend_from_slice(&src[s0..s0 + (hi - lo)]);
             } else {
-                for (ox, d) in dst.iter_mut().enumerate().take(hi).skip(lo) {
-                    *d = src[ox * sw + kx - pw];
-                }
+                col.extend((lo..hi).map(|ox| src[ox * sw + kx - pw]));
             }
+            col.resize(col.len() + (wo - hi), 0.0);
         }
     }
+    debug_assert_eq!(col.len(), g.k() * g.n());
     col
 }
 

@@ -7,7 +7,8 @@
 //!
 //! Autodiff tensors (training) and other devices take burn's layers unchanged, as does every
 //! call with `HYPERDET_NO_FUSED` set (the A/B switch the sparse kernels share). The group
-//! statistics are accumulated in `f64` (two passes: mean, then squared deviations); the
+//! statistics take two passes (mean, then squared deviations), in `f32` lanes over runs of
+//! 256 values and in `f64` across runs; the
 //! sigmoid uses [`exp`], a polynomial exponential within 2 ulp of `f32::exp` that vectorises.
 
 use burn::backend::Flex;
@@ -85,13 +86,7 @@ fn host(
     let eps = gn.epsilon;
     let run = |(bg, (dst, src)): (usize, (&mut [f32], &[f32]))| {
         let (sample, group) = (bg / groups, bg % groups);
-        let n = src.len() as f64;
-        let mean = src.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
-        let var = src
-            .iter()
-            .map(|&v| (f64::from(v) - mean).powi(2))
-            .sum::<f64>()
-            / n;
+        let (mean, var) = stats(src);
         let inv = 1.0 / (var + eps).sqrt();
         for (k, (drow, srow)) in dst
             .chunks_exact_mut(per_channel)
@@ -123,6 +118,48 @@ fn host(
         TensorData::new(out, [b, c, h, w]),
         &x.device(),
     ))
+}
+
+/// `(mean, variance)` of a group (two passes: the mean, then squared deviations from it),
+/// summed in eight `f32` lanes over runs of 256 values and across runs in `f64`.
+fn stats(src: &[f32]) -> (f64, f64) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected on this CPU.
+        return unsafe { stats_avx2(src) };
+    }
+    stats_loop(src)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn stats_avx2(src: &[f32]) -> (f64, f64) {
+    stats_loop(src)
+}
+
+#[inline(always)]
+fn stats_loop(src: &[f32]) -> (f64, f64) {
+    #[inline(always)]
+    fn sum(src: &[f32], f: impl Fn(f32) -> f32) -> f64 {
+        let mut total = 0.0f64;
+        for run in src.chunks(256) {
+            let mut acc = [0.0f32; 8];
+            let whole = run.len() - run.len() % 8;
+            for x in run[..whole].chunks_exact(8) {
+                for l in 0..8 {
+                    acc[l] += f(x[l]);
+                }
+            }
+            total += acc.iter().map(|&a| f64::from(a)).sum::<f64>();
+            total += run[whole..].iter().map(|&v| f64::from(f(v))).sum::<f64>();
+        }
+        total
+    }
+    let n = src.len() as f64;
+    let mean = sum(src, |v| v) / n;
+    let m = mean as f32;
+    let var = sum(src, |v| (v - m) * (v - m)) / n;
+    (mean, var)
 }
 
 /// `dst = (src - m) a + d`, then `dst = dst / (1 + exp(-dst))` where `silu`.
