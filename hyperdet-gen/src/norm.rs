@@ -19,8 +19,10 @@ use burn::tensor::activation;
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
-/// Whether the host pass is switched off (`HYPERDET_NO_FUSED` set); read once.
-fn disabled() -> bool {
+/// Whether the host passes that replace chains of tensor operations are switched off
+/// (`HYPERDET_NO_FUSED` set, the A/B switch of this pass and of hyperdet-det's fused kernels);
+/// read once.
+pub fn disabled() -> bool {
     static OFF: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *OFF.get_or_init(|| std::env::var_os("HYPERDET_NO_FUSED").is_some())
 }

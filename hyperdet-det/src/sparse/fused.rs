@@ -54,10 +54,10 @@ fn available() -> Vec<Isa> {
 }
 
 /// Whether `HYPERDET_NO_FUSED` is set: the fused kernels and the other host passes that
-/// replace a chain of tensor operations (VoxelNeXt's inference heads) are off; read once.
+/// replace a chain of tensor operations (VoxelNeXt's inference heads) are off; the switch
+/// the generator's host passes read ([`hyperdet_gen::norm::disabled`]).
 pub(crate) fn disabled() -> bool {
-    static OFF: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *OFF.get_or_init(|| std::env::var_os("HYPERDET_NO_FUSED").is_some())
+    hyperdet_gen::norm::disabled()
 }
 
 /// The kernels this process runs: the best instruction set of the CPU, AVX2 where
