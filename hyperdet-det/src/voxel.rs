@@ -7,12 +7,11 @@
 //! [`Voxels::dropped`]). Voxels are ordered by `(batch, z, y, x)` so that a frame always gives
 //! the same sites in the same order.
 
-use std::collections::HashMap;
-
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::sample::{POINT_FEATURES, PointFeatures};
+use crate::sparse::hash::site_map_with_capacity;
 
 /// A voxel grid that cannot be built.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -108,6 +107,17 @@ impl VoxelGrid {
 
     /// The voxel `[x, y, z]` of a point, or `None` outside the range.
     pub fn cell_of(&self, p: [f32; 3]) -> Option<[i32; 3]> {
+        self.cell_with(p, self.cells_per_axis())
+    }
+
+    /// Cells along x, y, z (`range / voxel_size`, rounded).
+    fn cells_per_axis(&self) -> [i64; 3] {
+        [0, 1, 2].map(|a| ((self.range[a + 3] - self.range[a]) / self.voxel_size[a]).round() as i64)
+    }
+
+    /// [`VoxelGrid::cell_of`] with the cells per axis computed once.
+    #[inline]
+    fn cell_with(&self, p: [f32; 3], n: [i64; 3]) -> Option<[i32; 3]> {
         let mut c = [0i32; 3];
         for a in 0..3 {
             let v = f64::from(p[a]);
@@ -115,8 +125,7 @@ impl VoxelGrid {
                 return None;
             }
             let i = ((v - self.range[a]) / self.voxel_size[a]).floor() as i64;
-            let n = ((self.range[a + 3] - self.range[a]) / self.voxel_size[a]).round() as i64;
-            if i < 0 || i >= n {
+            if i < 0 || i >= n[a] {
                 return None;
             }
             c[a] = i as i32;
@@ -155,29 +164,30 @@ impl Voxels {
 pub fn voxelize(grid: &VoxelGrid, frames: &[&[PointFeatures]]) -> Result<Voxels, VoxelError> {
     let shape = grid.shape()?;
     let cap = grid.max_points_per_voxel as u32;
+    let n = grid.cells_per_axis();
     let mut rows = Vec::new();
     let mut features = Vec::new();
     let mut counts = Vec::new();
     let mut dropped = 0;
     for (b, points) in frames.iter().enumerate() {
         // key -> voxel index within this frame
-        let mut map: HashMap<u64, usize> = HashMap::with_capacity(points.len());
+        let mut map = site_map_with_capacity(points.len());
         let mut sums: Vec<([f64; POINT_FEATURES], u32, [i32; 3])> = Vec::new();
         for p in points.iter() {
             if p.iter().any(|v| !v.is_finite()) {
                 dropped += 1;
                 continue;
             }
-            let Some(c) = grid.cell_of([p[0], p[1], p[2]]) else {
+            let Some(c) = grid.cell_with([p[0], p[1], p[2]], n) else {
                 dropped += 1;
                 continue;
             };
             let key = ((c[2] as u64) << 32) | ((c[1] as u64) << 16) | c[0] as u64;
             let i = *map.entry(key).or_insert_with(|| {
                 sums.push(([0.0; POINT_FEATURES], 0, c));
-                sums.len() - 1
+                (sums.len() - 1) as u32
             });
-            let s = &mut sums[i];
+            let s = &mut sums[i as usize];
             if s.1 < cap {
                 for (acc, v) in s.0.iter_mut().zip(p) {
                     *acc += f64::from(*v);
@@ -185,7 +195,10 @@ pub fn voxelize(grid: &VoxelGrid, frames: &[&[PointFeatures]]) -> Result<Voxels,
                 s.1 += 1;
             }
         }
-        sums.sort_by_key(|s| (s.2[2], s.2[1], s.2[0]));
+        // Sites are unique and their packed key orders as (z, y, x) (each axis < 2^16).
+        sums.sort_unstable_by_key(|s| {
+            ((s.2[2] as u64) << 32) | ((s.2[1] as u64) << 16) | s.2[0] as u64
+        });
         for (sum, n, c) in sums {
             rows.push([b as i32, c[2], c[1], c[0]]);
             features.extend(sum.iter().map(|v| (v / f64::from(n)) as f32));

@@ -5,9 +5,15 @@
 //! ego motion: nothing later, no LiDAR), accumulate, validate, compensate (the refinement of
 //! the generator's `data.refine`), views, generator (a one-step student or a trained model's
 //! sampler), recovery, voxelize, detector, decode (+ NMS). Reading and refinement of keyframe
-//! k + 1 run on a second thread while keyframe k is in the networks (a queue of one), which is
-//! what lowers the latency per keyframe on two cores; the end-to-end latency of a keyframe is
-//! from the start of its read to its boxes.
+//! k + 1 run on a second thread while keyframe k is in the networks (a queue of one): that
+//! raises the throughput on two cores (wall time per keyframe), not the latency of a keyframe.
+//! The end-to-end latency of a keyframe is from its release to its boxes. By default a
+//! keyframe is read as soon as the queue has room (as fast as the pipeline takes them), its
+//! latency counted from the start of its read (so it includes its wait in the queue);
+//! `--period-ms P` releases keyframe k at `k * P` after
+//! the start, as a sensor delivering keyframes at that period would (TruckScenes' keyframes:
+//! 500 ms), so that with a period longer than the processing the latency is a keyframe's own
+//! time through the stages, without the next keyframe's work sharing the cores.
 
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
@@ -52,6 +58,10 @@ pub struct InferArgs {
     /// At most this many keyframes (the first ones in time order).
     #[arg(long)]
     pub max_frames: Option<usize>,
+    /// Release keyframe k at k * this many milliseconds after the start (a sensor's keyframe
+    /// period; TruckScenes: 500); default: all at once.
+    #[arg(long)]
+    pub period_ms: Option<f64>,
     /// Submission JSON to write.
     #[arg(long)]
     pub out: PathBuf,
@@ -102,6 +112,8 @@ pub struct InferReport {
     /// From the start of a keyframe's read to its boxes (overlap included), median and p95.
     pub end_to_end_median_ms: f64,
     pub end_to_end_p95_ms: f64,
+    /// The release period (`--period-ms`), if any.
+    pub period_ms: Option<f64>,
     /// Wall time over keyframes (1000 / throughput).
     pub wall_ms_per_keyframe: f64,
     pub mean_points: f64,
@@ -147,6 +159,12 @@ pub fn infer_main(a: &InferArgs) -> Result<()> {
 
 /// Runs the pipeline; the submission and the latency report.
 pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
+    let period = match a.period_ms {
+        Some(p) if !(p.is_finite() && p > 0.0 && p <= 3.6e6) => {
+            bail!("--period-ms {p}: must be a positive number of milliseconds (at most an hour)")
+        }
+        p => p.map(|p| std::time::Duration::from_secs_f64(p / 1e3)),
+    };
     let det = ExperimentConfig::load(&a.detector)?;
     let root = a.data.clone().unwrap_or(det.data.root.clone());
     let choice = det.device_choice(a.device);
@@ -206,13 +224,21 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
         let opts = &opts;
         let rc = &rc;
         scope.spawn(move || {
-            for tok in tokens {
-                let start = Instant::now();
+            for (k, tok) in tokens.iter().enumerate() {
+                let start = match period {
+                    Some(p) => {
+                        let release = t_all + p * k as u32;
+                        std::thread::sleep(release.saturating_duration_since(Instant::now()));
+                        release
+                    }
+                    None => Instant::now(),
+                };
+                let began = Instant::now();
                 let r = ds
                     .frame(tok, opts)
                     .with_context(|| format!("keyframe {tok}"))
                     .map(|frame| {
-                        let read = start.elapsed().as_secs_f64() * 1e3;
+                        let read = began.elapsed().as_secs_f64() * 1e3;
                         let r = refine(&frame, rc);
                         Refined {
                             token: tok.clone(),
@@ -313,6 +339,7 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
         stages,
         end_to_end_median_ms: quantile(&e2e, 0.5),
         end_to_end_p95_ms: quantile(&e2e, 0.95),
+        period_ms: a.period_ms,
         wall_ms_per_keyframe: wall / n as f64,
         mean_points: points as f64 / n as f64,
     };
@@ -344,8 +371,15 @@ pub fn render(r: &InferReport) -> String {
         ));
     }
     s.push_str(&format!(
-        "| sum of stage medians | {:.1} | |\n| end to end per keyframe (overlapped) | {:.1} | {:.1} |\n| wall per keyframe (1 / throughput) | {:.1} | |\n",
-        r.sum_of_stages_ms, r.end_to_end_median_ms, r.end_to_end_p95_ms, r.wall_ms_per_keyframe
+        "| sum of stage medians | {:.1} | |\n| end to end per keyframe ({}) | {:.1} | {:.1} |\n| wall per keyframe (1 / throughput) | {:.1} | |\n",
+        r.sum_of_stages_ms,
+        match r.period_ms {
+            Some(p) => format!("released every {p} ms"),
+            None => "as fast as possible, queued".to_string(),
+        },
+        r.end_to_end_median_ms,
+        r.end_to_end_p95_ms,
+        r.wall_ms_per_keyframe
     ));
     s.push_str("paper (RTX 4090):");
     for (k, v) in PAPER_MS {

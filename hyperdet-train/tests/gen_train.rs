@@ -372,6 +372,21 @@ fn bad_configs_and_checkpoints_are_errors_naming_the_key_or_file() {
         e.to_str().unwrap(),
     ]));
     assert!(m.contains("checkpoint.hdck"), "{m}");
+    // infer's release period must be a positive duration (checked before anything is read).
+    for p in ["0", "-5", "NaN", "inf"] {
+        let period = format!("--period-ms={p}");
+        let m = fails(&hyperdet(&[
+            "infer",
+            "--detector",
+            "missing.toml",
+            "--checkpoint",
+            "missing.hdck",
+            "--out",
+            e.to_str().unwrap(),
+            &period,
+        ]));
+        assert!(m.contains("--period-ms"), "{p}: {m}");
+    }
     // Paper-scale and smoke configs parse.
     for name in [
         "gen_smoke_edm",
@@ -607,8 +622,8 @@ lr = 3e-3
         "--out",
         batch.to_str().unwrap(),
     ]));
-    let infer = |root: &Path, out_json: &Path| {
-        let o = hyperdet(&[
+    let infer = |root: &Path, out_json: &Path, extra: &[&str]| {
+        let mut args = vec![
             "infer",
             "--detector",
             d,
@@ -623,12 +638,14 @@ lr = 3e-3
             "--out",
             out_json.to_str().unwrap(),
             "--json",
-        ]);
+        ];
+        args.extend_from_slice(extra);
+        let o = hyperdet(&args);
         ok(&o);
         serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
     };
     let streamed = dir.path().join("stream.json");
-    let report = infer(&root, &streamed);
+    let report = infer(&root, &streamed, &[]);
     assert_eq!(report["nfe"], 1, "{report}");
     let stages: Vec<&str> = report["stages"]
         .as_array()
@@ -685,7 +702,9 @@ lr = 3e-3
     assert!(removed >= 6, "removed {removed} LiDAR folders");
     // The detector config's data.root is not read by infer (--data wins), so the dataset
     // identity in the cache keys does not matter here: infer reads no cache.
+    // Released at a sensor's period instead of all at once: the same boxes.
     let bare_json = dir.path().join("bare.json");
-    infer(&bare, &bare_json);
+    let paced = infer(&bare, &bare_json, &["--period-ms", "20"]);
+    assert_eq!(paced["period_ms"], 20.0, "{paced}");
     assert_eq!(results(&bare_json), results(&streamed));
 }

@@ -82,6 +82,15 @@ impl<const S: usize> Packing<S> {
         })
     }
 
+    /// What adding the displacement `d` to a site adds to its key (wrapping): for a site and
+    /// a displaced site both in range, `pack(b, c + d) == pack(b, c).wrapping_add(delta(d))`,
+    /// so a fixed displacement keeps keys in order.
+    pub fn delta(&self, d: [i64; S]) -> u64 {
+        d.iter().zip(self.shift).fold(0u64, |acc, (&v, s)| {
+            acc.wrapping_add((v as u64).wrapping_shl(s))
+        })
+    }
+
     /// The key of a site whose coordinates are known to be in range.
     #[inline]
     pub fn pack(&self, batch: u32, coords: [i32; S]) -> u64 {

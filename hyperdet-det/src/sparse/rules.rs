@@ -276,8 +276,9 @@ impl<const S: usize> RuleBook<S> {
 /// The neighbour table of a submanifold layer: for each site and offset, the site at
 /// `site + displacement`. Kernels are odd and centred, so offsets come in pairs `d`, `-d`
 /// (`o` and `K - 1 - o` in window order): `j = i + d` exactly when `i = j - d`. Only the
-/// offsets after the centre are looked up (one hash lookup each, in parallel over sites); the
-/// mirrored half is filled from them, and the centre is every site itself.
+/// offsets after the centre are looked up (in parallel over sites: one merge of sorted keys per
+/// offset when the sites are sorted, else one hash lookup each); the mirrored half is filled
+/// from them, and the centre is every site itself.
 fn submanifold_table<const S: usize>(input: &Sites<S>, disp: &[[i64; S]]) -> Vec<u32> {
     let k = disp.len();
     let n = input.len();
@@ -288,23 +289,104 @@ fn submanifold_table<const S: usize>(input: &Sites<S>, disp: &[[i64; S]]) -> Vec
         && (0..k).all(|o| (0..S).all(|a| disp[o][a] == -disp[k - 1 - o][a]));
     let first = if symmetric { centre + 1 } else { 0 };
     let mut table = vec![sentinel; n * k];
-    let fill = |(i, slots): (usize, &mut [u32])| {
-        let c = input.coords()[i];
-        let b = input.batch()[i];
-        for (slot, d) in slots[first..].iter_mut().zip(&disp[first..]) {
-            let mut at = [0i64; S];
-            for axis in 0..S {
-                at[axis] = i64::from(c[axis]) + d[axis];
-            }
-            if let Some(r) = input.find(b, at) {
-                *slot = r as u32;
+    let packing = input.packing();
+    let keys: Vec<u64> = input
+        .batch()
+        .iter()
+        .zip(input.coords())
+        .map(|(&b, c)| packing.pack(b, *c))
+        .collect();
+    let shape = input.spatial_shape();
+    let in_range = |c: &[i32; S], d: &[i64; S]| {
+        (0..S).all(|a| {
+            let v = i64::from(c[a]) + d[a];
+            v >= 0 && v < shape[a] as i64
+        })
+    };
+    let deltas: Vec<u64> = disp.iter().map(|d| packing.delta(*d)).collect();
+    // A constant added to sorted keys keeps them sorted unless some sum wraps around.
+    let no_wrap = |delta: u64| match (keys.first(), keys.last()) {
+        (Some(&lo), Some(&hi)) => {
+            let d = delta as i64;
+            if d >= 0 {
+                hi.checked_add(d as u64).is_some()
+            } else {
+                lo >= d.unsigned_abs()
             }
         }
+        _ => true,
     };
-    if table.len() >= 1 << 14 {
-        table.par_chunks_mut(k).enumerate().for_each(fill);
+    if keys.windows(2).all(|w| w[0] < w[1]) && deltas[first..].iter().all(|&d| no_wrap(d)) {
+        // Sorted sites (voxelization and regular layers make them so): for a fixed
+        // displacement the neighbours' keys are in order too, so each offset is one
+        // branch-free merge of two sorted lists instead of a hash lookup per site. A key
+        // displaced off the grid can alias another site's key (a carry into the next axis's
+        // bits); the sites within the kernel's reach of a face are checked afterwards.
+        let coords = input.coords();
+        let reach: [i64; S] =
+            std::array::from_fn(|a| disp.iter().map(|d| d[a].abs()).max().unwrap_or(0));
+        let chunk = 2048;
+        let fill = |(ci, rows): (usize, &mut [u32])| {
+            let lo = ci * chunk;
+            let m = rows.len() / k;
+            let hi = lo + m;
+            for o in first..k {
+                let delta = deltas[o];
+                let mut j = keys.partition_point(|&x| x < keys[lo].wrapping_add(delta));
+                let mut i = lo;
+                while i < hi && j < n {
+                    let t = keys[i].wrapping_add(delta);
+                    let b = keys[j];
+                    // `slot = j` when the keys meet, as a mask (a branch here mispredicts).
+                    let slot = &mut rows[(i - lo) * k + o];
+                    let hit = 0u32.wrapping_sub(u32::from(t == b));
+                    *slot ^= (*slot ^ j as u32) & hit;
+                    i += usize::from(t <= b);
+                    j += usize::from(b <= t);
+                }
+            }
+            for r in 0..m {
+                let c = &coords[lo + r];
+                let near_face = (0..S).any(|a| {
+                    let v = i64::from(c[a]);
+                    v < reach[a] || v + reach[a] >= shape[a] as i64
+                });
+                if near_face {
+                    for o in first..k {
+                        if !in_range(c, &disp[o]) {
+                            rows[r * k + o] = sentinel;
+                        }
+                    }
+                }
+            }
+        };
+        if table.len() >= 1 << 14 {
+            table.par_chunks_mut(chunk * k).enumerate().for_each(fill);
+        } else {
+            table.chunks_mut(chunk * k).enumerate().for_each(fill);
+        }
     } else {
-        table.chunks_mut(k).enumerate().for_each(fill);
+        let fill = |(i, slots): (usize, &mut [u32])| {
+            let c = input.coords()[i];
+            let b = input.batch()[i];
+            for (slot, d) in slots[first..].iter_mut().zip(&disp[first..]) {
+                if !in_range(&c, d) {
+                    continue;
+                }
+                let mut at = [0i64; S];
+                for axis in 0..S {
+                    at[axis] = i64::from(c[axis]) + d[axis];
+                }
+                if let Some(r) = input.find(b, at) {
+                    *slot = r as u32;
+                }
+            }
+        };
+        if table.len() >= 1 << 14 {
+            table.par_chunks_mut(k).enumerate().for_each(fill);
+        } else {
+            table.chunks_mut(k).enumerate().for_each(fill);
+        }
     }
     if symmetric {
         for i in 0..n {
@@ -549,13 +631,67 @@ mod tests {
         rows
     }
 
-    /// The table against a scan over all rows, on random 3D sites in unsorted row order,
-    /// three batches, sites on every face of a small grid, kernels 3, 5 (dilated) and 1.
+    /// The table against a scan over all rows, on random 3D sites in unsorted row order (the
+    /// hash lookups) and sorted (the merges), three batches, sites on every face of a small
+    /// grid, kernels 3, 5 (dilated) and 1.
     #[test]
     fn submanifold_table_matches_a_scan_on_random_sites() {
         let shape = [5usize, 9, 7];
-        let rows = random_rows(3, shape, 400);
+        let mut sorted = random_rows(3, shape, 400);
+        sorted.sort();
+        for rows in [random_rows(3, shape, 400), sorted] {
+            submanifold_case(shape, &rows);
+        }
+    }
+
+    /// Sorted sites over many merge chunks (and the parallel path) against a map of the rows.
+    #[test]
+    fn submanifold_merges_match_a_map_on_many_sorted_sites() {
+        let shape = [9usize, 61, 67];
+        let mut rows = random_rows(11, shape, 12000);
+        rows.sort();
         let sites = Arc::new(Sites::<3>::from_bzyx(&rows, shape, 3).unwrap());
+        let index: std::collections::BTreeMap<[i64; 4], usize> = rows
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (r.map(i64::from), i))
+            .collect();
+        for (k, dilation) in [(3usize, 1usize), (5, 2)] {
+            let g = ConvGeometry::<3>::resolve(
+                ConvKind::Submanifold,
+                &[k],
+                &[1],
+                &[k / 2 * dilation],
+                &[dilation],
+            )
+            .unwrap();
+            let book = RuleBook::build(&sites, g).unwrap();
+            let disp = g.displacements();
+            let mut found = 0;
+            for (o, ro) in rows.iter().enumerate() {
+                for (j, d) in disp.iter().enumerate() {
+                    let at = [
+                        i64::from(ro[0]),
+                        i64::from(ro[1]) + d[0],
+                        i64::from(ro[2]) + d[1],
+                        i64::from(ro[3]) + d[2],
+                    ];
+                    let want = index.get(&at).copied().unwrap_or(rows.len());
+                    found += usize::from(want != rows.len());
+                    assert_eq!(
+                        book.neighbours()[o * disp.len() + j] as usize,
+                        want,
+                        "k {k} site {o} offset {j}"
+                    );
+                }
+            }
+            // Dense enough that most sites have neighbours beyond themselves.
+            assert!(found > 2 * rows.len(), "k {k}: {found}");
+        }
+    }
+
+    fn submanifold_case(shape: [usize; 3], rows: &[[i32; 4]]) {
+        let sites = Arc::new(Sites::<3>::from_bzyx(rows, shape, 3).unwrap());
         for (k, dilation) in [(3usize, 1usize), (5, 2), (1, 1)] {
             let g = ConvGeometry::<3>::resolve(
                 ConvKind::Submanifold,

@@ -1,10 +1,12 @@
 //! [`Sites`]: the active cells of a sparse tensor, `(batch, coordinates)` per row, with the
-//! spatial shape of the grid they live in and a hash map from site to row.
+//! spatial shape of the grid they live in and a hash map from site to row
+//! (built on the first lookup; sorted sites may never need one).
 //!
 //! Sites are immutable and shared (`Arc`) between every tensor that has them: a submanifold
 //! layer's output, its batch norm and its ReLU all point at the input's sites. Each set has an
 //! `id` that identifies it for the rule-book cache (see [`super::rules`]).
 
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use super::error::SparseError;
@@ -25,7 +27,9 @@ pub struct Sites<const S: usize> {
     spatial_shape: [usize; S],
     batch_size: usize,
     packing: Packing<S>,
-    map: SiteMap,
+    /// Built on the first [`Sites::find`] (sorted sites may never need it: their
+    /// submanifold rules merge sorted keys).
+    map: OnceLock<SiteMap>,
 }
 
 impl<const S: usize> Sites<S> {
@@ -50,7 +54,6 @@ impl<const S: usize> Sites<S> {
             });
         }
         let packing = Packing::new(spatial_shape, batch_size)?;
-        let mut map = site_map_with_capacity(coords.len());
         for (index, (&b, c)) in batch.iter().zip(&coords).enumerate() {
             let in_range = (b as usize) < batch_size
                 && c.iter()
@@ -65,14 +68,24 @@ impl<const S: usize> Sites<S> {
                     batch_size,
                 });
             }
-            if let Some(first) = map.insert(packing.pack(b, *c), index as u32) {
-                return Err(SparseError::DuplicateSite {
-                    index,
-                    first: first as usize,
-                    batch: b,
-                    coords: c.to_vec(),
-                });
+        }
+        // Strictly increasing keys are distinct; otherwise the map finds the duplicate.
+        let key = |i: usize| packing.pack(batch[i], coords[i]);
+        let sorted = (1..coords.len()).all(|i| key(i - 1) < key(i));
+        let map = OnceLock::new();
+        if !sorted {
+            let mut m = site_map_with_capacity(coords.len());
+            for (index, (&b, c)) in batch.iter().zip(&coords).enumerate() {
+                if let Some(first) = m.insert(packing.pack(b, *c), index as u32) {
+                    return Err(SparseError::DuplicateSite {
+                        index,
+                        first: first as usize,
+                        batch: b,
+                        coords: c.to_vec(),
+                    });
+                }
             }
+            let _ = map.set(m);
         }
         Ok(Self {
             id: next_id(),
@@ -92,14 +105,12 @@ impl<const S: usize> Sites<S> {
         spatial_shape: [usize; S],
         batch_size: usize,
     ) -> Self {
-        let mut map = site_map_with_capacity(keys.len());
         let mut batch = Vec::with_capacity(keys.len());
         let mut coords = Vec::with_capacity(keys.len());
-        for (i, &k) in keys.iter().enumerate() {
+        for &k in keys {
             let (b, c) = packing.unpack(k);
             batch.push(b);
             coords.push(c);
-            map.insert(k, i as u32);
         }
         Self {
             id: next_id(),
@@ -108,8 +119,19 @@ impl<const S: usize> Sites<S> {
             spatial_shape,
             batch_size,
             packing,
-            map,
+            map: OnceLock::new(),
         }
+    }
+
+    /// The site -> row map, built on first use.
+    fn map(&self) -> &SiteMap {
+        self.map.get_or_init(|| {
+            let mut m = site_map_with_capacity(self.coords.len());
+            for (i, (&b, c)) in self.batch.iter().zip(&self.coords).enumerate() {
+                m.insert(self.packing.pack(b, *c), i as u32);
+            }
+            m
+        })
     }
 
     /// The identity of this set for caches: distinct for every set ever built in the process.
@@ -159,9 +181,14 @@ impl<const S: usize> Sites<S> {
         if batch as usize >= self.batch_size {
             return None;
         }
-        self.map
+        self.map()
             .get(&self.packing.pack(batch, c))
             .map(|&r| r as usize)
+    }
+
+    /// The packing of this set's keys.
+    pub(crate) fn packing(&self) -> &Packing<S> {
+        &self.packing
     }
 
     /// Whether `other` holds the same sites in the same row order.

@@ -260,6 +260,7 @@ fn work(s: &Stage, device: DeviceChoice) -> Result<Json> {
                 out_dir: None,
                 split: split.clone(),
                 max_frames: Some(*max_frames),
+                period_ms: None,
                 out: out.clone(),
                 eval: false,
                 json: false,
