@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::sample::{POINT_FEATURES, PointFeatures};
-use crate::sparse::hash::site_map_with_capacity;
+use rayon::prelude::*;
 
 /// A voxel grid that cannot be built.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -170,39 +170,50 @@ pub fn voxelize(grid: &VoxelGrid, frames: &[&[PointFeatures]]) -> Result<Voxels,
     let mut counts = Vec::new();
     let mut dropped = 0;
     for (b, points) in frames.iter().enumerate() {
-        // key -> voxel index within this frame
-        let mut map = site_map_with_capacity(points.len());
-        let mut sums: Vec<([f64; POINT_FEATURES], u32, [i32; 3])> = Vec::new();
-        for p in points.iter() {
-            if p.iter().any(|v| !v.is_finite()) {
-                dropped += 1;
-                continue;
+        // (cell key, point index) of every kept point, sorted: each voxel's points are then
+        // adjacent and in input order, and the keys order as (z, y, x) (each axis < 2^16).
+        let mut keyed: Vec<(u64, u32)> = points
+            .par_iter()
+            .with_min_len(1 << 12)
+            .enumerate()
+            .filter_map(|(i, p)| {
+                if p.iter().any(|v| !v.is_finite()) {
+                    return None;
+                }
+                let c = grid.cell_with([p[0], p[1], p[2]], n)?;
+                let key = ((c[2] as u64) << 32) | ((c[1] as u64) << 16) | c[0] as u64;
+                Some((key, i as u32))
+            })
+            .collect();
+        dropped += points.len() - keyed.len();
+        if keyed.len() >= 1 << 14 {
+            keyed.par_sort_unstable();
+        } else {
+            keyed.sort_unstable();
+        }
+        let mut at = 0;
+        while at < keyed.len() {
+            let key = keyed[at].0;
+            let mut end = at + 1;
+            while end < keyed.len() && keyed[end].0 == key {
+                end += 1;
             }
-            let Some(c) = grid.cell_with([p[0], p[1], p[2]], n) else {
-                dropped += 1;
-                continue;
-            };
-            let key = ((c[2] as u64) << 32) | ((c[1] as u64) << 16) | c[0] as u64;
-            let i = *map.entry(key).or_insert_with(|| {
-                sums.push(([0.0; POINT_FEATURES], 0, c));
-                (sums.len() - 1) as u32
-            });
-            let s = &mut sums[i as usize];
-            if s.1 < cap {
-                for (acc, v) in s.0.iter_mut().zip(p) {
+            let mut sum = [0.0f64; POINT_FEATURES];
+            let used = (end - at).min(cap as usize);
+            for &(_, i) in &keyed[at..at + used] {
+                for (acc, v) in sum.iter_mut().zip(&points[i as usize]) {
                     *acc += f64::from(*v);
                 }
-                s.1 += 1;
             }
-        }
-        // Sites are unique and their packed key orders as (z, y, x) (each axis < 2^16).
-        sums.sort_unstable_by_key(|s| {
-            ((s.2[2] as u64) << 32) | ((s.2[1] as u64) << 16) | s.2[0] as u64
-        });
-        for (sum, n, c) in sums {
-            rows.push([b as i32, c[2], c[1], c[0]]);
-            features.extend(sum.iter().map(|v| (v / f64::from(n)) as f32));
-            counts.push(n);
+            let (z, y, x) = (
+                (key >> 32) as i32,
+                ((key >> 16) & 0xffff) as i32,
+                (key & 0xffff) as i32,
+            );
+            rows.push([b as i32, z, y, x]);
+            features.extend(sum.iter().map(|v| (v / used as f64) as f32));
+            counts.push(used as u32);
+            at = end;
         }
     }
     Ok(Voxels {
@@ -265,5 +276,70 @@ mod tests {
             assert!((x - w).abs() < 1e-6, "{f0:?}");
         }
         assert_eq!(&v.features[12..18], &b[0]);
+    }
+
+    /// Many points (the parallel paths) against a map of cells in input order.
+    #[test]
+    fn many_points_match_a_map_of_first_points() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let grid = VoxelGrid {
+            range: [-8.0, -8.0, -1.0, 8.0, 8.0, 1.0],
+            voxel_size: [0.5, 0.5, 0.25],
+            max_points_per_voxel: 3,
+        };
+        let points: Vec<PointFeatures> = (0..60_000)
+            .map(|i| {
+                let mut p = [0.0f32; POINT_FEATURES];
+                for (a, v) in p.iter_mut().enumerate() {
+                    *v = match a {
+                        0 | 1 => rng.random_range(-9.0..9.0),
+                        2 => rng.random_range(-1.2..1.2),
+                        _ => rng.random_range(-5.0..5.0),
+                    };
+                }
+                if i % 997 == 0 {
+                    p[4] = f32::NAN;
+                }
+                p
+            })
+            .collect();
+        let v = voxelize(&grid, &[&points[..], &points[..1000]]).unwrap();
+        // The reference: every frame's points in input order into a BTreeMap of (z, y, x).
+        let mut want: Vec<([i32; 4], Vec<f32>, u32)> = Vec::new();
+        let mut dropped = 0;
+        for (b, frame) in [&points[..], &points[..1000]].iter().enumerate() {
+            let mut cells: std::collections::BTreeMap<[i32; 3], Vec<&PointFeatures>> =
+                Default::default();
+            for p in frame.iter() {
+                match grid.cell_of([p[0], p[1], p[2]]) {
+                    Some(c) if p.iter().all(|x| x.is_finite()) => {
+                        cells.entry([c[2], c[1], c[0]]).or_default().push(p)
+                    }
+                    _ => dropped += 1,
+                }
+            }
+            for (c, ps) in cells {
+                let used = &ps[..ps.len().min(3)];
+                let mean = (0..POINT_FEATURES)
+                    .map(|a| {
+                        (used.iter().map(|p| f64::from(p[a])).sum::<f64>() / used.len() as f64)
+                            as f32
+                    })
+                    .collect();
+                want.push(([b as i32, c[0], c[1], c[2]], mean, used.len() as u32));
+            }
+        }
+        assert_eq!(v.dropped, dropped);
+        assert_eq!(v.len(), want.len());
+        assert!(v.len() > 8000, "{}", v.len());
+        for (i, (row, mean, n)) in want.iter().enumerate() {
+            assert_eq!(&v.rows[i], row, "voxel {i}");
+            assert_eq!(v.counts[i], *n, "voxel {i}");
+            assert_eq!(
+                &v.features[i * POINT_FEATURES..(i + 1) * POINT_FEATURES],
+                &mean[..]
+            );
+        }
     }
 }
