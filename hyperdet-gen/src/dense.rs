@@ -143,6 +143,44 @@ fn im2col(x: &[f32], g: Geo) -> Vec<f32> {
     // Appended in order, so that each value is written once (a zeroed buffer would write
     // every value twice; only the padding is zero).
     let mut col = Vec::with_capacity(g.k() * g.n());
+    if sh == 1 && sw == 1 && wo == w {
+        // Stride 1, as wide as the input: each row of `col` is its plane shifted by
+        // `dy w + dx`, one copy, then zeros where `ox + dx` left the row (the copy wrapped
+        // the neighbouring row's values in there) and where `oy + dy` left the plane.
+        let plane_len = (h * w) as isize;
+        for r in 0..g.k() {
+            let (ci, ky, kx) = (r / (kh * kw), (r / kw) % kh, r % kw);
+            let plane = &x[ci * h * w..(ci + 1) * h * w];
+            let (dy, dx) = (ky as isize - ph as isize, kx as isize - pw as isize);
+            let start = col.len();
+            let oy_lo = (-dy).clamp(0, ho as isize) as usize;
+            let oy_hi = (h as isize - dy).clamp(oy_lo as isize, ho as isize) as usize;
+            let (a, b) = (oy_lo * w, oy_hi * w);
+            col.resize(start + a, 0.0);
+            if b > a {
+                let shift = dy * w as isize + dx;
+                let (s0, s1) = (a as isize + shift, b as isize + shift);
+                let lead = (-s0).clamp(0, (b - a) as isize);
+                let trail = (s1 - plane_len).clamp(0, (b - a) as isize - lead);
+                col.resize(col.len() + lead as usize, 0.0);
+                col.extend_from_slice(&plane[(s0 + lead) as usize..(s1 - trail) as usize]);
+                col.resize(col.len() + trail as usize, 0.0);
+                if dx != 0 {
+                    let edge = dx.unsigned_abs().min(w);
+                    for row in col[start + a..start + b].chunks_exact_mut(w) {
+                        if dx > 0 {
+                            row[w - edge..].fill(0.0);
+                        } else {
+                            row[..edge].fill(0.0);
+                        }
+                    }
+                }
+            }
+            col.resize(start + ho * wo, 0.0);
+        }
+        debug_assert_eq!(col.len(), g.k() * g.n());
+        return col;
+    }
     for r in 0..g.k() {
         let (ci, ky, kx) = (r / (kh * kw), (r / kw) % kh, r % kw);
         let plane = &x[ci * h * w..(ci + 1) * h * w];
@@ -482,6 +520,10 @@ mod tests {
             (1, 5, 2, 6, 5, 1, 1, 0, true),
             (2, 2, 3, 5, 5, 3, 1, 0, true),
             (1, 3, 4, 8, 7, 3, 2, 0, false),
+            // Stride 1 as wide as the input with shifts of two columns, and wider than it.
+            (1, 2, 3, 6, 4, 5, 1, 2, true),
+            (2, 2, 2, 3, 2, 5, 1, 2, false),
+            (1, 1, 2, 4, 3, 3, 1, 1, true),
         ];
         for (i, &(b, cin, cout, h, w, k, s, p, bias)) in cases.iter().enumerate() {
             let seed = 10 * i as u64;
