@@ -657,16 +657,7 @@ mod tests {
             .map(|(i, r)| (r.map(i64::from), i))
             .collect();
         for (k, dilation) in [(3usize, 1usize), (5, 2)] {
-            let g = ConvGeometry::<3>::resolve(
-                ConvKind::Submanifold,
-                &[k],
-                &[1],
-                &[k / 2 * dilation],
-                &[dilation],
-            )
-            .unwrap();
-            let book = RuleBook::build(&sites, g).unwrap();
-            let disp = g.displacements();
+            let (_, book, disp) = submanifold_book(&sites, k, dilation);
             let mut found = 0;
             for (o, ro) in rows.iter().enumerate() {
                 for (j, d) in disp.iter().enumerate() {
@@ -690,19 +681,30 @@ mod tests {
         }
     }
 
+    /// A submanifold kernel of `k` per axis (dilated), its rule book over `sites` and its
+    /// displacements.
+    fn submanifold_book(
+        sites: &Arc<Sites<3>>,
+        k: usize,
+        dilation: usize,
+    ) -> (ConvGeometry<3>, RuleBook<3>, Vec<[i64; 3]>) {
+        let g = ConvGeometry::<3>::resolve(
+            ConvKind::Submanifold,
+            &[k],
+            &[1],
+            &[k / 2 * dilation],
+            &[dilation],
+        )
+        .unwrap();
+        let book = RuleBook::build(sites, g).unwrap();
+        let disp = g.displacements();
+        (g, book, disp)
+    }
+
     fn submanifold_case(shape: [usize; 3], rows: &[[i32; 4]]) {
         let sites = Arc::new(Sites::<3>::from_bzyx(rows, shape, 3).unwrap());
         for (k, dilation) in [(3usize, 1usize), (5, 2), (1, 1)] {
-            let g = ConvGeometry::<3>::resolve(
-                ConvKind::Submanifold,
-                &[k],
-                &[1],
-                &[k / 2 * dilation],
-                &[dilation],
-            )
-            .unwrap();
-            let book = RuleBook::build(&sites, g).unwrap();
-            let disp = g.displacements();
+            let (g, book, disp) = submanifold_book(&sites, k, dilation);
             // The host pairs (mirrored for half the offsets) are the table's, offset by
             // offset, by output row.
             let kv = disp.len();
