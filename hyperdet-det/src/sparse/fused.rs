@@ -132,21 +132,45 @@ pub(crate) fn add_pairs(
     to: &[u32],
     c: [usize; 2],
 ) {
-    let isa = isa().expect("add_pairs: no fused kernels on this CPU");
-    add_pairs_on(isa, out, src, w, from, to, c);
+    add_pairs_at(out, 0, src, w, from, to, c);
 }
 
-/// [`add_pairs`] with the kernels of `isa`, which the CPU must have.
+/// [`add_pairs`] into the rows `base..` of an output of which `out` holds only those: `to`
+/// names rows of the whole output, each at least `base` (so that two threads can fill two
+/// halves of one output).
+///
+/// # Panics
+/// As [`add_pairs`], and where a `to` row is below `base`.
+pub(crate) fn add_pairs_at(
+    out: &mut [f32],
+    base: usize,
+    src: &[f32],
+    w: &[f32],
+    from: &[u32],
+    to: &[u32],
+    c: [usize; 2],
+) {
+    let isa = isa().expect("add_pairs: no fused kernels on this CPU");
+    add_pairs_on(isa, out, base, src, w, from, to, c);
+}
+
+/// [`add_pairs_at`] with the kernels of `isa`, which the CPU must have.
+#[allow(clippy::too_many_arguments)]
 fn add_pairs_on(
     isa: Isa,
     out: &mut [f32],
+    base: usize,
     src: &[f32],
     w: &[f32],
     from: &[u32],
     to: &[u32],
     [c_src, c_dst]: [usize; 2],
 ) {
-    let rows = [src.len() / c_src.max(1), out.len() / c_dst.max(1)];
+    assert!(
+        to.iter().copied().min().is_none_or(|m| m as usize >= base),
+        "add_pairs: an output row below the base row {base}"
+    );
+    let rows = [src.len() / c_src.max(1), base + out.len() / c_dst.max(1)];
     if !check("add_pairs", from, to, rows, w.len(), [c_src, c_dst]) {
         return;
     }
@@ -156,11 +180,11 @@ fn add_pairs_on(
     // buffer's rows and `w` holds `c_src x c_dst` values (asserted above).
     unsafe {
         match (isa, c_dst) {
-            (Isa::Avx512, 16) => tiles::<1, 16>(out, src, w, from, to, c_src),
-            (Isa::Avx512, 32) => tiles::<2, 12>(out, src, w, from, to, c_src),
-            (Isa::Avx512, 64) => tiles::<4, 6>(out, src, w, from, to, c_src),
-            (Isa::Avx512, 128) => tiles::<8, 3>(out, src, w, from, to, c_src),
-            (Isa::Avx2, _) => avx2::add_pairs(out, src, w, from, to, [c_src, c_dst]),
+            (Isa::Avx512, 16) => tiles::<1, 16>(out, base, src, w, from, to, c_src),
+            (Isa::Avx512, 32) => tiles::<2, 12>(out, base, src, w, from, to, c_src),
+            (Isa::Avx512, 64) => tiles::<4, 6>(out, base, src, w, from, to, c_src),
+            (Isa::Avx512, 128) => tiles::<8, 3>(out, base, src, w, from, to, c_src),
+            (Isa::Avx2, _) => avx2::add_pairs(out, base, src, w, from, to, [c_src, c_dst]),
             _ => unreachable!("width checked by `check`"),
         }
     }
@@ -174,6 +198,7 @@ fn add_pairs_on(
 #[target_feature(enable = "avx512f")]
 unsafe fn tiles<const V: usize, const R: usize>(
     out: &mut [f32],
+    base: usize,
     src: &[f32],
     w: &[f32],
     from: &[u32],
@@ -184,10 +209,10 @@ unsafe fn tiles<const V: usize, const R: usize>(
     // SAFETY: forwarded from the caller.
     unsafe {
         for p in (0..whole).step_by(R) {
-            tile::<V, R>(out, src, w, &from[p..p + R], &to[p..p + R], c_src);
+            tile::<V, R>(out, base, src, w, &from[p..p + R], &to[p..p + R], c_src);
         }
         for p in whole..from.len() {
-            tile::<V, 1>(out, src, w, &from[p..p + 1], &to[p..p + 1], c_src);
+            tile::<V, 1>(out, base, src, w, &from[p..p + 1], &to[p..p + 1], c_src);
         }
     }
 }
@@ -203,6 +228,7 @@ unsafe fn tiles<const V: usize, const R: usize>(
 #[inline]
 unsafe fn tile<const V: usize, const R: usize>(
     out: &mut [f32],
+    base: usize,
     src: &[f32],
     w: &[f32],
     from: &[u32],
@@ -237,9 +263,9 @@ unsafe fn tile<const V: usize, const R: usize>(
     }
     let op = out.as_mut_ptr();
     for (r, accr) in acc.iter().enumerate() {
-        // SAFETY: `to[r]` is a row of `out`, whose `16 V` columns are read and written.
+        // SAFETY: `to[r] - base` is a row of `out`, whose `16 V` columns are read and written.
         unsafe {
-            let dst = op.add(to[r] as usize * c_dst);
+            let dst = op.add((to[r] as usize - base) * c_dst);
             for (v, av) in accr.iter().enumerate() {
                 let d = dst.add(16 * v);
                 _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), *av));
@@ -449,6 +475,7 @@ mod avx2 {
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn add_pairs(
         out: &mut [f32],
+        base: usize,
         src: &[f32],
         w: &[f32],
         from: &[u32],
@@ -456,13 +483,14 @@ mod avx2 {
         [c_src, c_dst]: [usize; 2],
     ) {
         let whole = from.len() - from.len() % R;
+        let c = [c_src, c_dst];
         // SAFETY: forwarded from the caller.
         unsafe {
             for p in (0..whole).step_by(R) {
-                pair_tile::<R>(out, src, w, &from[p..p + R], &to[p..p + R], c_src, c_dst);
+                pair_tile::<R>(out, base, src, w, &from[p..p + R], &to[p..p + R], c);
             }
             let (f, t) = (&from[whole..], &to[whole..]);
-            rest!(f.len(), pair_tile(out, src, w, f, t, c_src, c_dst));
+            rest!(f.len(), pair_tile(out, base, src, w, f, t, c));
         }
     }
 
@@ -475,12 +503,12 @@ mod avx2 {
     #[inline]
     unsafe fn pair_tile<const N: usize>(
         out: &mut [f32],
+        base: usize,
         src: &[f32],
         w: &[f32],
         from: &[u32],
         to: &[u32],
-        c_src: usize,
-        c_dst: usize,
+        [c_src, c_dst]: [usize; 2],
     ) {
         let mut rows = [std::ptr::null::<f32>(); N];
         for (r, row) in rows.iter_mut().enumerate() {
@@ -504,7 +532,7 @@ mod avx2 {
                     }
                 }
                 for (r, accr) in acc.iter().enumerate() {
-                    let d = op.add(to[r] as usize * c_dst + col);
+                    let d = op.add((to[r] as usize - base) * c_dst + col);
                     _mm256_storeu_ps(d, _mm256_add_ps(_mm256_loadu_ps(d), accr[0]));
                     let d = d.add(8);
                     _mm256_storeu_ps(d, _mm256_add_ps(_mm256_loadu_ps(d), accr[1]));
@@ -678,12 +706,33 @@ mod tests {
                 }
             }
             let mut got = base.clone();
-            add_pairs_on(isa, &mut got, &src, &w, &from, &to, [c_src, c_dst]);
+            add_pairs_on(isa, &mut got, 0, &src, &w, &from, &to, [c_src, c_dst]);
             assert_close(
                 &got,
                 &want,
                 &format!("{isa:?} {c_src} -> {c_dst}, {np} pairs"),
             );
+            // The two halves of the output filled apart, the upper one from its base row.
+            let mid = n_dst / 2;
+            let mut halves = base.clone();
+            let (lo, hi) = halves.split_at_mut(mid * c_dst);
+            for (part, first, keep) in [
+                (
+                    lo,
+                    0,
+                    Box::new(|o: u32| (o as usize) < mid) as Box<dyn Fn(u32) -> bool>,
+                ),
+                (hi, mid, Box::new(|o: u32| (o as usize) >= mid)),
+            ] {
+                let (f, t): (Vec<u32>, Vec<u32>) = from
+                    .iter()
+                    .zip(&to)
+                    .filter(|p| keep(*p.1))
+                    .map(|(a, b)| (*a, *b))
+                    .unzip();
+                add_pairs_on(isa, part, first, &src, &w, &f, &t, [c_src, c_dst]);
+            }
+            assert_eq!(halves, got, "{isa:?} {c_src} -> {c_dst}: halves");
         }
     }
 
@@ -736,6 +785,7 @@ mod tests {
                     add_pairs_on(
                         isa,
                         &mut out,
+                        0,
                         &[1.0; 8],
                         &vec![1.0; 4 * c_dst],
                         &[0, 1],
@@ -748,6 +798,20 @@ mod tests {
             assert!(run(vec![0, 1], 16).is_ok());
             assert!(run(vec![0, 2], 16).is_err(), "an output row out of range");
             assert!(run(vec![0, 1], 24).is_err(), "no kernel for 24 columns");
+            let below = std::panic::catch_unwind(move || {
+                let mut out = vec![0.0f32; 2 * 16];
+                add_pairs_on(
+                    isa,
+                    &mut out,
+                    3,
+                    &[1.0; 8],
+                    &[1.0; 64],
+                    &[0, 1],
+                    &[3, 2],
+                    [4, 16],
+                );
+            });
+            assert!(below.is_err(), "an output row below the base");
         }
         assert!(!supported(24) && !supported(8));
     }

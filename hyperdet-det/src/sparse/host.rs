@@ -225,7 +225,11 @@ fn run_rules(
     identity: Option<usize>,
     rules: &[HostRule],
 ) -> Vec<f32> {
-    if macs(dims, identity, rules) >= PARALLEL_MACS && rules.len() >= 2 && parallel() {
+    let big = macs(dims, identity, rules) >= PARALLEL_MACS && parallel();
+    if big && let Some(out) = run_rules_by_rows(direction, src, w, dims, n_dst, identity, rules) {
+        return out;
+    }
+    if big && rules.len() >= 2 {
         let (a, b) = rules.split_at(split_by_pairs(rules));
         let (mut out, other) = rayon::join(
             || run_rules_serial(direction, src, w, dims, n_dst, identity, a),
@@ -237,6 +241,86 @@ fn run_rules(
         return out;
     }
     run_rules_serial(direction, src, w, dims, n_dst, identity, rules)
+}
+
+/// Each offset's weight block `[c_src, c_dst]` for the fused kernels: `W_k` as stored for the
+/// layer, transposed once for the input gradient.
+struct Blocks<'a> {
+    w: &'a [f32],
+    transposed: Option<Vec<f32>>,
+    block: usize,
+}
+
+impl<'a> Blocks<'a> {
+    fn new(w: &'a [f32], backward: bool, [cin, cout]: [usize; 2]) -> Self {
+        let block = cin * cout;
+        let kvol = w.len() / block.max(1);
+        let transposed = backward.then(|| fused::transposed_blocks(w, [kvol, cin, cout]));
+        Self {
+            w,
+            transposed,
+            block,
+        }
+    }
+
+    fn get(&self, k: usize) -> &[f32] {
+        let all = self.transposed.as_deref().unwrap_or(self.w);
+        &all[k * self.block..(k + 1) * self.block]
+    }
+}
+
+/// [`run_rules`] on two threads that fill the two halves of one output, each running every
+/// offset's pairs into its rows: where the fused kernels take the output width and every
+/// offset's destination rows are sorted (submanifold layers of sorted sites, both
+/// directions), so each half's pairs are one range found by binary search. `None` otherwise.
+/// Against splitting the offsets, there is no second zeroed output to sum on one thread.
+fn run_rules_by_rows(
+    direction: Direction,
+    src: &[f32],
+    w: &[f32],
+    [n_src, cin, cout]: [usize; 3],
+    n_dst: usize,
+    identity: Option<usize>,
+    rules: &[HostRule],
+) -> Option<Vec<f32>> {
+    let backward = direction == Direction::InputGrad;
+    let (c_src, c_dst) = if backward { (cout, cin) } else { (cin, cout) };
+    fn ends(r: &HostRule, backward: bool) -> (&[u32], &[u32]) {
+        if backward {
+            (&r.output, &r.input)
+        } else {
+            (&r.input, &r.output)
+        }
+    }
+    if n_dst < 2
+        || !fused::supported(c_dst)
+        || !rules.iter().all(|r| ends(r, backward).1.is_sorted())
+    {
+        return None;
+    }
+    if identity.is_some() && n_src != n_dst {
+        return None;
+    }
+    let blocks = Blocks::new(w, backward, [cin, cout]);
+    let wk = |k: usize| blocks.get(k);
+    let mut out = vec![0.0f32; n_dst * c_dst];
+    let mid = n_dst / 2;
+    let (lo, hi) = out.split_at_mut(mid * c_dst);
+    let half = |part: &mut [f32], first: usize, end: usize| {
+        if let Some(c) = identity {
+            let rows: Vec<u32> = (first as u32..end as u32).collect();
+            fused::add_pairs_at(part, first, src, wk(c), &rows, &rows, [c_src, c_dst]);
+        }
+        for r in rules {
+            let (from, to) = ends(r, backward);
+            let a = to.partition_point(|&t| (t as usize) < first);
+            let b = to.partition_point(|&t| (t as usize) < end);
+            let (f, t) = (&from[a..b], &to[a..b]);
+            fused::add_pairs_at(part, first, src, wk(r.offset), f, t, [c_src, c_dst]);
+        }
+    };
+    rayon::join(|| half(lo, 0, mid), || half(hi, mid, n_dst));
+    Some(out)
 }
 
 /// Multiply-adds above which a pass splits its offsets over two threads.
@@ -256,13 +340,8 @@ fn run_rules_serial(
     let mut out = vec![0.0f32; n_dst * c_dst];
     if fused::supported(c_dst) {
         // One fused gather-multiply-add per offset, each weight block `[c_src, c_dst]`.
-        let block = cin * cout;
-        let kvol = w.len() / block.max(1);
-        let transposed = backward.then(|| fused::transposed_blocks(w, [kvol, cin, cout]));
-        let wk = |k: usize| {
-            let all = transposed.as_deref().unwrap_or(w);
-            &all[k * block..(k + 1) * block]
-        };
+        let blocks = Blocks::new(w, backward, [cin, cout]);
+        let wk = |k: usize| blocks.get(k);
         if let Some(c) = identity {
             debug_assert_eq!(n_src, n_dst);
             let rows: Vec<u32> = (0..n_dst as u32).collect();
@@ -453,6 +532,78 @@ mod tests {
         for (a, b) in split.iter().zip(&serial) {
             assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
         }
+    }
+
+    /// Sorted destination rows (a submanifold layer of sorted sites): the two threads fill the
+    /// two halves of the output, forward and for the input gradient; against one pass over
+    /// every offset.
+    #[test]
+    fn row_halves_equal_one_pass_both_directions() {
+        let (n, cin, cout, k) = (3000usize, 16usize, 32usize, 27usize);
+        let val = |i: usize| ((i * 2654435761) % 1000) as f32 / 1000.0 - 0.5;
+        let x: Vec<f32> = (0..n * cout.max(cin)).map(val).collect();
+        let w: Vec<f32> = (0..k * cin * cout).map(|i| val(i + 7)).collect();
+        // Offset o pairs site i with i + o - 13: both lists rise together.
+        let rules: Vec<HostRule> = (0..k)
+            .filter(|&o| o != 13)
+            .map(|o| {
+                let pairs: Vec<(u32, u32)> = (0..n as i64)
+                    .filter(|i| (i + o as i64) % 2 == 0)
+                    .map(|i| (i, i + o as i64 - 13))
+                    .filter(|&(_, j)| (0..n as i64).contains(&j))
+                    .map(|(i, j)| (j as u32, i as u32))
+                    .collect();
+                HostRule {
+                    offset: o,
+                    input: pairs.iter().map(|p| p.0).collect(),
+                    output: pairs.iter().map(|p| p.1).collect(),
+                }
+            })
+            .collect();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for direction in [Direction::Forward, Direction::InputGrad] {
+            let c_src = if direction == Direction::Forward {
+                cin
+            } else {
+                cout
+            };
+            let src = &x[..n * c_src];
+            let dims = [n, cin, cout];
+            let macs = (rules.iter().map(|r| r.input.len()).sum::<usize>() + n) * cin * cout;
+            assert!(macs >= PARALLEL_MACS);
+            let halves =
+                pool.install(|| run_rules_by_rows(direction, src, &w, dims, n, Some(13), &rules));
+            if !fused::supported(if direction == Direction::Forward {
+                cout
+            } else {
+                cin
+            }) {
+                assert!(halves.is_none());
+                continue;
+            }
+            let halves = halves.expect("sorted rows split");
+            let serial = run_rules_serial(direction, src, &w, dims, n, Some(13), &rules);
+            // Each row sums its offsets in the same order either way.
+            assert_eq!(halves, serial, "{direction:?}");
+        }
+        // Unsorted destinations are not split by rows.
+        let mut shuffled = rules.clone();
+        shuffled[0].output.reverse();
+        assert!(
+            run_rules_by_rows(
+                Direction::Forward,
+                &x[..n * cin],
+                &w,
+                [n, cin, cout],
+                n,
+                Some(13),
+                &shuffled
+            )
+            .is_none()
+        );
     }
 
     #[test]

@@ -203,7 +203,15 @@ impl<const S: usize> RuleBook<S> {
             if mirrored {
                 let mirror = |r: &HostRule| {
                     // The mirror reads the output rows of `r` and writes its input rows:
-                    // (output, input) of the mirror, sorted by output row.
+                    // (output, input) of the mirror, sorted by output row. With sorted sites
+                    // the inputs of one offset already rise with its outputs.
+                    if r.input.is_sorted() {
+                        return HostRule {
+                            offset: k - 1 - r.offset,
+                            input: r.output.clone(),
+                            output: r.input.clone(),
+                        };
+                    }
                     let mut pairs: Vec<(u32, u32)> = r
                         .input
                         .iter()
