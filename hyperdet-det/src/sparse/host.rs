@@ -304,7 +304,25 @@ fn run_rules_by_rows(
     let blocks = Blocks::new(w, backward, [cin, cout]);
     let wk = |k: usize| blocks.get(k);
     let mut out = vec![0.0f32; n_dst * c_dst];
-    let mid = n_dst / 2;
+    // The row that halves the pairs (sites are not spread evenly over the rows: the halves of
+    // a batch of two, dense and sparse heights).
+    let below = |m: usize| -> usize {
+        let id = if identity.is_some() { m } else { 0 };
+        id + rules
+            .iter()
+            .map(|r| ends(r, backward).1.partition_point(|&t| (t as usize) < m))
+            .sum::<usize>()
+    };
+    let total = below(n_dst);
+    let (mut mid, mut hi_row) = (1usize, n_dst - 1);
+    while mid < hi_row {
+        let m = (mid + hi_row) / 2;
+        if 2 * below(m) < total {
+            mid = m + 1;
+        } else {
+            hi_row = m;
+        }
+    }
     let (lo, hi) = out.split_at_mut(mid * c_dst);
     let half = |part: &mut [f32], first: usize, end: usize| {
         if let Some(c) = identity {
