@@ -243,6 +243,17 @@ fn run_rules(
     run_rules_serial(direction, src, w, dims, n_dst, identity, rules)
 }
 
+impl HostRule {
+    /// `(rows read, rows written)` of this offset's pairs run in `direction`: input to output
+    /// for the layer, output to input for its input gradient.
+    fn ends(&self, direction: Direction) -> (&[u32], &[u32]) {
+        match direction {
+            Direction::Forward => (&self.input, &self.output),
+            Direction::InputGrad => (&self.output, &self.input),
+        }
+    }
+}
+
 /// Each offset's weight block `[c_src, c_dst]` for the fused kernels: `W_k` as stored for the
 /// layer, transposed once for the input gradient.
 struct Blocks<'a> {
@@ -285,16 +296,9 @@ fn run_rules_by_rows(
 ) -> Option<Vec<f32>> {
     let backward = direction == Direction::InputGrad;
     let (c_src, c_dst) = if backward { (cout, cin) } else { (cin, cout) };
-    fn ends(r: &HostRule, backward: bool) -> (&[u32], &[u32]) {
-        if backward {
-            (&r.output, &r.input)
-        } else {
-            (&r.input, &r.output)
-        }
-    }
     if n_dst < 2
         || !fused::supported(c_dst)
-        || !rules.iter().all(|r| ends(r, backward).1.is_sorted())
+        || !rules.iter().all(|r| r.ends(direction).1.is_sorted())
     {
         return None;
     }
@@ -302,7 +306,6 @@ fn run_rules_by_rows(
         return None;
     }
     let blocks = Blocks::new(w, backward, [cin, cout]);
-    let wk = |k: usize| blocks.get(k);
     let mut out = vec![0.0f32; n_dst * c_dst];
     // The row that halves the pairs (sites are not spread evenly over the rows: the halves of
     // a batch of two, dense and sparse heights).
@@ -310,7 +313,7 @@ fn run_rules_by_rows(
         let id = if identity.is_some() { m } else { 0 };
         id + rules
             .iter()
-            .map(|r| ends(r, backward).1.partition_point(|&t| (t as usize) < m))
+            .map(|r| r.ends(direction).1.partition_point(|&t| (t as usize) < m))
             .sum::<usize>()
     };
     let total = below(n_dst);
@@ -327,14 +330,22 @@ fn run_rules_by_rows(
     let half = |part: &mut [f32], first: usize, end: usize| {
         if let Some(c) = identity {
             let rows: Vec<u32> = (first as u32..end as u32).collect();
-            fused::add_pairs_at(part, first, src, wk(c), &rows, &rows, [c_src, c_dst]);
+            fused::add_pairs_at(
+                part,
+                first,
+                src,
+                blocks.get(c),
+                &rows,
+                &rows,
+                [c_src, c_dst],
+            );
         }
         for r in rules {
-            let (from, to) = ends(r, backward);
+            let (from, to) = r.ends(direction);
             let a = to.partition_point(|&t| (t as usize) < first);
             let b = to.partition_point(|&t| (t as usize) < end);
             let (f, t) = (&from[a..b], &to[a..b]);
-            fused::add_pairs_at(part, first, src, wk(r.offset), f, t, [c_src, c_dst]);
+            fused::add_pairs_at(part, first, src, blocks.get(r.offset), f, t, [c_src, c_dst]);
         }
     };
     rayon::join(|| half(lo, 0, mid), || half(hi, mid, n_dst));
@@ -359,19 +370,21 @@ fn run_rules_serial(
     if fused::supported(c_dst) {
         // One fused gather-multiply-add per offset, each weight block `[c_src, c_dst]`.
         let blocks = Blocks::new(w, backward, [cin, cout]);
-        let wk = |k: usize| blocks.get(k);
         if let Some(c) = identity {
             debug_assert_eq!(n_src, n_dst);
             let rows: Vec<u32> = (0..n_dst as u32).collect();
-            fused::add_pairs(&mut out, src, wk(c), &rows, &rows, [c_src, c_dst]);
+            fused::add_pairs(&mut out, src, blocks.get(c), &rows, &rows, [c_src, c_dst]);
         }
         for r in rules {
-            let (from, to) = if backward {
-                (&r.output, &r.input)
-            } else {
-                (&r.input, &r.output)
-            };
-            fused::add_pairs(&mut out, src, wk(r.offset), from, to, [c_src, c_dst]);
+            let (from, to) = r.ends(direction);
+            fused::add_pairs(
+                &mut out,
+                src,
+                blocks.get(r.offset),
+                from,
+                to,
+                [c_src, c_dst],
+            );
         }
         return out;
     }
@@ -394,11 +407,7 @@ fn run_rules_serial(
     let mut gathered = vec![0.0f32; widest * c_src];
     let mut product = vec![0.0f32; widest * c_dst];
     for r in rules {
-        let (from, to) = if backward {
-            (&r.output, &r.input)
-        } else {
-            (&r.input, &r.output)
-        };
+        let (from, to) = r.ends(direction);
         let np = from.len();
         gather(&mut gathered, src, from, c_src);
         gemm_into(
