@@ -112,25 +112,116 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         .as_ref()
         .map(|b| b.val())
         .unwrap_or_else(|| Tensor::zeros([cout], &x.device()));
-    if let Some(out) = record::<NoCheckpointing>(&x, &weight, &bias, geo)
-        .or_else(|| record::<BalancedCheckpointing>(&x, &weight, &bias, geo))
-    {
+    host_conv(&x, &weight, &bias, geo, &[cout]).unwrap_or_else(|| conv.forward(x))
+}
+
+/// A grouped convolution with groups of unequal widths: group `i` reads the `i`-th of
+/// `couts.len()` equal slices of `x`'s channels (`[batch, groups cin_g, h, w]`) and writes the
+/// next `couts[i]` output channels, with `weight [sum couts, cin_g, kh, kw]`, `bias [sum
+/// couts]`, zero padding `pad` on both sides of each axis; the output is `[batch, sum couts,
+/// ho, wo]`. With one group, a plain convolution. Many convolutions of one input (one group,
+/// the weights concatenated) or of the slices of one input (CenterPoint's separate heads) run
+/// as one operation: one unfolding and one product where separate layers would each take
+/// theirs. On host buffers like [`conv2d`]; elsewhere (another device or dtype) per group
+/// with burn's convolution, then concatenated.
+///
+/// # Panics
+/// Where the shapes disagree: `x`'s channels not `groups x cin_g`, `weight` not `sum couts`
+/// rows, `bias` not `sum couts` values, a kernel larger than the padded map, a zero stride.
+pub fn conv2d_groups(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Tensor<1>,
+    stride: [usize; 2],
+    pad: [usize; 2],
+    couts: &[usize],
+) -> Tensor<4> {
+    let [_, cin, h, w] = x.dims();
+    let [cout, cin_g, kh, kw] = weight.dims();
+    let groups = couts.len();
+    assert!(groups > 0, "conv2d_groups: no groups");
+    assert_eq!(cin, groups * cin_g, "conv2d_groups: input channels");
+    assert_eq!(
+        couts.iter().sum::<usize>(),
+        cout,
+        "conv2d_groups: weight rows"
+    );
+    assert_eq!(bias.dims(), [cout], "conv2d_groups: bias");
+    let [sh, sw] = stride;
+    let [ph, pw] = pad;
+    assert!(
+        sh > 0 && sw > 0 && h + 2 * ph >= kh && w + 2 * pw >= kw,
+        "conv2d_groups: stride {stride:?} or kernel [{kh}, {kw}] on a {h} x {w} map padded {pad:?}"
+    );
+    let geo = Geo {
+        cin,
+        cout,
+        kernel: [kh, kw],
+        stride,
+        pad,
+        input: [h, w],
+        output: [(h + 2 * ph - kh) / sh + 1, (w + 2 * pw - kw) / sw + 1],
+    };
+    let f32s = x.dtype() == DType::F32 && weight.dtype() == DType::F32;
+    if f32s && let Some(out) = host_conv(&x, &weight, &bias, geo, couts) {
         return out;
+    }
+    let opts = burn::tensor::ops::ConvOptions::new(stride, pad, [1, 1], 1);
+    let mut co = 0;
+    let outs = couts
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| {
+            let o = burn::tensor::module::conv2d(
+                x.clone().narrow(1, i * cin_g, cin_g),
+                weight.clone().narrow(0, co, c),
+                Some(bias.clone().narrow(0, co, c)),
+                opts.clone(),
+            );
+            co += c;
+            o
+        })
+        .collect::<Vec<_>>();
+    Tensor::cat(outs, 1)
+}
+
+/// The convolution on host buffers where `x` lives on the CPU backend (tracked or plain), else
+/// `None`.
+fn host_conv(
+    x: &Tensor<4>,
+    weight: &Tensor<4>,
+    bias: &Tensor<1>,
+    geo: Geo,
+    couts: &[usize],
+) -> Option<Tensor<4>> {
+    if let Some(out) = record::<NoCheckpointing>(x, weight, bias, geo, couts)
+        .or_else(|| record::<BalancedCheckpointing>(x, weight, bias, geo, couts))
+    {
+        return Some(out);
     }
     // A plain CPU tensor (an autodiff one that reached here must keep its graph: burn's layer).
     // Its operands read where they lie (no copies).
-    if let (Ok(xp), Ok(wp), Ok(bp)) = (
+    let (Ok(xp), Ok(wp), Ok(bp)) = (
         x.clone().try_into_primitive::<Flex>(),
-        weight.try_into_primitive::<Flex>(),
-        bias.try_into_primitive::<Flex>(),
-    ) {
-        let [b, ..] = x.dims();
-        let dev = x.device();
-        let out = forward_host(&host_f32(&xp), &host_f32(&wp), &host_f32(&bp), b, geo);
-        let [ho, wo] = geo.output;
-        return Tensor::from_data(TensorData::new(out, [b, cout, ho, wo]), &dev);
-    }
-    conv.forward(x)
+        weight.clone().try_into_primitive::<Flex>(),
+        bias.clone().try_into_primitive::<Flex>(),
+    ) else {
+        return None;
+    };
+    let [b, ..] = x.dims();
+    let out = forward_host(
+        &host_f32(&xp),
+        &host_f32(&wp),
+        &host_f32(&bp),
+        b,
+        geo,
+        couts,
+    );
+    let [ho, wo] = geo.output;
+    Some(Tensor::from_data(
+        TensorData::new(out, [b, geo.cout, ho, wo]),
+        &x.device(),
+    ))
 }
 
 /// The unfolded input of one sample, `[cin kh kw, ho wo]`.
@@ -310,19 +401,63 @@ pub fn gemm_into(
     }
 }
 
-/// `[batch, cout, ho, wo]` from `x [batch, cin, h, w]`, `w [cout, cin, kh, kw]`, `bias [cout]`.
-fn forward_host(x: &[f32], w: &[f32], bias: &[f32], batch: usize, g: Geo) -> Vec<f32> {
-    let in_len = g.cin * g.input[0] * g.input[1];
+/// The groups of a convolution: group `i` reads input channels `i cin_g..(i + 1) cin_g`
+/// (`cin_g = cin / couts.len()`) and writes the next `couts[i]` output channels, with the
+/// geometry of `g` otherwise; one group (`[cout]`) is an ordinary convolution.
+fn group_geos(g: Geo, couts: &[usize]) -> impl Iterator<Item = (usize, usize, Geo)> + '_ {
+    let cin_g = g.cin / couts.len().max(1);
+    couts
+        .iter()
+        .enumerate()
+        .scan(0usize, move |co, (i, &cout)| {
+            let at = *co;
+            *co += cout;
+            Some((
+                i * cin_g,
+                at,
+                Geo {
+                    cin: cin_g,
+                    cout,
+                    ..g
+                },
+            ))
+        })
+}
+
+/// `[batch, cout, ho, wo]` from `x [batch, cin, h, w]`, `w [cout, cin_g, kh, kw]`, `bias
+/// [cout]`, per group of `couts` ([`group_geos`]).
+fn forward_host(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    batch: usize,
+    g: Geo,
+    couts: &[usize],
+) -> Vec<f32> {
+    let [h, wi] = g.input;
+    let in_len = g.cin * h * wi;
     let out_len = g.cout * g.n();
     let mut out = vec![0.0f32; batch * out_len];
     out.par_chunks_mut(out_len.max(1))
         .zip(x.par_chunks(in_len.max(1)))
         .for_each(|(o, xb)| {
-            let col = im2col(xb, g);
-            gemm_into(o, w, false, &col, false, [g.cout, g.k(), g.n()], false);
-            for (row, &b) in o.chunks_exact_mut(g.n()).zip(bias) {
-                for v in row {
-                    *v += b;
+            for (ci, co, sub) in group_geos(g, couts) {
+                let col = im2col(&xb[ci * h * wi..(ci + sub.cin) * h * wi], sub);
+                let og = &mut o[co * sub.n()..(co + sub.cout) * sub.n()];
+                let wg = &w[co * sub.k()..(co + sub.cout) * sub.k()];
+                gemm_into(
+                    og,
+                    wg,
+                    false,
+                    &col,
+                    false,
+                    [sub.cout, sub.k(), sub.n()],
+                    false,
+                );
+                for (row, &b) in og.chunks_exact_mut(sub.n()).zip(&bias[co..]) {
+                    for v in row {
+                        *v += b;
+                    }
                 }
             }
         });
@@ -336,32 +471,49 @@ fn backward_host(
     dout: &[f32],
     batch: usize,
     g: Geo,
+    couts: &[usize],
     want_x: bool,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let in_len = g.cin * g.input[0] * g.input[1];
+    let [h, wi] = g.input;
+    let in_len = g.cin * h * wi;
     let out_len = g.cout * g.n();
-    let sample = |b: usize, dxb: Option<&mut [f32]>| {
+    let w_len = w.len();
+    let sample = |b: usize, mut dxb: Option<&mut [f32]>| {
         let xb = &x[b * in_len..(b + 1) * in_len];
         let db = &dout[b * out_len..(b + 1) * out_len];
-        let col = im2col(xb, g);
-        let mut dw = vec![0.0f32; g.cout * g.k()];
-        gemm_into(
-            &mut dw,
-            db,
-            false,
-            &col,
-            true,
-            [g.cout, g.n(), g.k()],
-            false,
-        );
-        let dbias: Vec<f32> = db
-            .chunks_exact(g.n())
-            .map(|r| r.iter().map(|&v| f64::from(v)).sum::<f64>() as f32)
-            .collect();
-        if let Some(dxb) = dxb {
-            let mut dcol = vec![0.0f32; g.k() * g.n()];
-            gemm_into(&mut dcol, w, true, db, false, [g.k(), g.cout, g.n()], false);
-            col2im_add(dxb, &dcol, g);
+        let mut dw = vec![0.0f32; w_len];
+        let mut dbias = Vec::with_capacity(g.cout);
+        for (ci, co, sub) in group_geos(g, couts) {
+            let xs = &xb[ci * h * wi..(ci + sub.cin) * h * wi];
+            let dg = &db[co * sub.n()..(co + sub.cout) * sub.n()];
+            let col = im2col(xs, sub);
+            gemm_into(
+                &mut dw[co * sub.k()..(co + sub.cout) * sub.k()],
+                dg,
+                false,
+                &col,
+                true,
+                [sub.cout, sub.n(), sub.k()],
+                false,
+            );
+            dbias.extend(
+                dg.chunks_exact(sub.n())
+                    .map(|r| r.iter().map(|&v| f64::from(v)).sum::<f64>() as f32),
+            );
+            if let Some(dxb) = dxb.as_deref_mut() {
+                let wg = &w[co * sub.k()..(co + sub.cout) * sub.k()];
+                let mut dcol = vec![0.0f32; sub.k() * sub.n()];
+                gemm_into(
+                    &mut dcol,
+                    wg,
+                    true,
+                    dg,
+                    false,
+                    [sub.k(), sub.cout, sub.n()],
+                    false,
+                );
+                col2im_add(&mut dxb[ci * h * wi..(ci + sub.cin) * h * wi], &dcol, sub);
+            }
         }
         (dw, dbias)
     };
@@ -377,7 +529,7 @@ fn backward_host(
             .map(|b| sample(b, None))
             .collect()
     };
-    let mut dw = vec![0.0f32; g.cout * g.k()];
+    let mut dw = vec![0.0f32; w_len];
     let mut dbias = vec![0.0f32; g.cout];
     for (w_b, b_b) in per_sample {
         for (t, v) in dw.iter_mut().zip(w_b) {
@@ -395,6 +547,7 @@ struct ConvState {
     x: FlexTensor,
     weight: FlexTensor,
     geo: Geo,
+    couts: Vec<usize>,
 }
 
 #[derive(Debug)]
@@ -411,14 +564,19 @@ impl Backward<Flex, 3> for Conv2dBackward {
     ) {
         let [node_x, node_w, node_b] = ops.parents;
         let dout = grads.consume::<Flex>(&ops.node);
-        let ConvState { x, weight, geo } = ops.state;
+        let ConvState {
+            x,
+            weight,
+            geo,
+            couts,
+        } = ops.state;
         let shape = x.layout().shape().to_vec();
         let batch = shape[0];
         let (dx, dw, db) = {
             let xs = host_f32(&x);
             let ws = host_f32(&weight);
             let ds = host_f32(&dout);
-            backward_host(&xs, &ws, &ds, batch, geo, node_x.is_some())
+            backward_host(&xs, &ws, &ds, batch, geo, &couts, node_x.is_some())
         };
         let flex = |v: Vec<f32>, s: Vec<usize>| FlexTensor::from_data(TensorData::new(v, s));
         if let Some(node) = node_x {
@@ -426,7 +584,8 @@ impl Backward<Flex, 3> for Conv2dBackward {
         }
         if let Some(node) = node_w {
             let [kh, kw] = geo.kernel;
-            grads.register::<Flex>(node.id, flex(dw, vec![geo.cout, geo.cin, kh, kw]));
+            let cin_g = geo.cin / couts.len();
+            grads.register::<Flex>(node.id, flex(dw, vec![geo.cout, cin_g, kh, kw]));
         }
         if let Some(node) = node_b {
             grads.register::<Flex>(node.id, flex(db, vec![geo.cout]));
@@ -434,7 +593,13 @@ impl Backward<Flex, 3> for Conv2dBackward {
     }
 }
 
-fn record<C>(x: &Tensor<4>, weight: &Tensor<4>, bias: &Tensor<1>, geo: Geo) -> Option<Tensor<4>>
+fn record<C>(
+    x: &Tensor<4>,
+    weight: &Tensor<4>,
+    bias: &Tensor<1>,
+    geo: Geo,
+    couts: &[usize],
+) -> Option<Tensor<4>>
 where
     C: CheckpointStrategy,
     DispatchTensor: DispatchKindConversion<Autodiff<Flex, C>>,
@@ -455,7 +620,7 @@ where
         let xs = host_f32(&xp);
         let ws = host_f32(&wp);
         let bs = host_f32(ba.primitive());
-        forward_host(&xs, &ws, &bs, batch, geo)
+        forward_host(&xs, &ws, &bs, batch, geo, couts)
     };
     let [ho, wo] = geo.output;
     let out = FlexTensor::from_data(TensorData::new(out, [batch, geo.cout, ho, wo]));
@@ -469,6 +634,7 @@ where
                 x: xp,
                 weight: wp,
                 geo,
+                couts: couts.to_vec(),
             },
             out,
         ),
@@ -597,6 +763,107 @@ mod tests {
         }
     }
 
+    /// `conv2d_groups` against burn's own convolution per group on its slice of the input, the
+    /// outputs concatenated: output and the gradients of `sum(out * R)` for input, weight and
+    /// bias on the autodiff device, the output on the plain device, and the burn fallback
+    /// (taken for `f64`) against the host path; one group (convolutions of one input merged),
+    /// unequal groups, stride 2.
+    #[test]
+    fn groups_match_one_burn_conv_per_group() {
+        let cases: [(usize, usize, &[usize], usize, usize, usize, usize, usize); 4] = [
+            // (batch, cin_g, couts, h, w, kernel, stride, pad)
+            (2, 3, &[7], 6, 5, 3, 1, 1),
+            (2, 4, &[2, 1, 3], 7, 6, 3, 1, 1),
+            (1, 2, &[3, 5], 8, 7, 3, 2, 1),
+            (3, 1, &[1, 2, 1, 2], 4, 5, 1, 1, 0),
+        ];
+        for (i, &(b, cin_g, couts, h, w, k, s, p)) in cases.iter().enumerate() {
+            let what = format!("case {i}");
+            let seed = 100 + 10 * i as u64;
+            let groups = couts.len();
+            let cout: usize = couts.iter().sum();
+            let cin = groups * cin_g;
+            for (dev, tracked) in [(Device::flex().autodiff(), true), (Device::flex(), false)] {
+                let t4 = |v: Vec<f32>, s: [usize; 4]| {
+                    let t = Tensor::<4>::from_data(TensorData::new(v, s), &dev);
+                    if tracked { t.require_grad() } else { t }
+                };
+                let x = t4(random(b * cin * h * w, seed), [b, cin, h, w]);
+                let wt = t4(random(cout * cin_g * k * k, seed + 1), [cout, cin_g, k, k]);
+                let bias =
+                    Tensor::<1>::from_data(TensorData::new(random(cout, seed + 2), [cout]), &dev);
+                let bias = if tracked { bias.require_grad() } else { bias };
+                let ours =
+                    conv2d_groups(x.clone(), wt.clone(), bias.clone(), [s, s], [p, p], couts);
+                // The reference: one burn layer per group.
+                let mut co = 0;
+                let mut parts = Vec::new();
+                for (g, &c) in couts.iter().enumerate() {
+                    parts.push(burn::tensor::module::conv2d(
+                        x.clone().narrow(1, g * cin_g, cin_g),
+                        wt.clone().narrow(0, co, c),
+                        Some(bias.clone().narrow(0, co, c)),
+                        burn::tensor::ops::ConvOptions::new([s, s], [p, p], [1, 1], 1),
+                    ));
+                    co += c;
+                }
+                let theirs = Tensor::cat(parts, 1);
+                assert_eq!(ours.dims(), theirs.dims(), "{what}: shape");
+                assert_close(&what, &vec_of(ours.clone()), &vec_of(theirs.clone()));
+                if !tracked {
+                    let f64s = |t: Tensor<4>| t.cast(DType::F64);
+                    let fallback = conv2d_groups(
+                        f64s(x.clone()),
+                        f64s(wt.clone()),
+                        bias.clone().cast(DType::F64),
+                        [s, s],
+                        [p, p],
+                        couts,
+                    );
+                    assert_eq!(fallback.dtype(), DType::F64, "{what}: the fallback ran");
+                    assert_close(
+                        &format!("{what} fallback"),
+                        &vec_of(fallback.cast(DType::F32)),
+                        &vec_of(ours),
+                    );
+                    continue;
+                }
+                let [_, _, ho, wo] = theirs.dims();
+                let r = Tensor::<4>::from_data(
+                    TensorData::new(random(b * cout * ho * wo, seed + 3), [b, cout, ho, wo]),
+                    &dev,
+                );
+                let go = (ours * r.clone()).sum().backward();
+                let gt = (theirs * r).sum().backward();
+                for (name, a, c) in [
+                    ("dx", x.grad(&go), x.grad(&gt)),
+                    ("dw", wt.grad(&go), wt.grad(&gt)),
+                ] {
+                    assert_close(
+                        &format!("{what} {name}"),
+                        &vec_of(a.expect("ours")),
+                        &vec_of(c.expect("theirs")),
+                    );
+                }
+                assert_close(
+                    &format!("{what} db"),
+                    &bias
+                        .grad(&go)
+                        .expect("ours")
+                        .into_data()
+                        .to_vec::<f32>()
+                        .unwrap(),
+                    &bias
+                        .grad(&gt)
+                        .expect("theirs")
+                        .into_data()
+                        .to_vec::<f32>()
+                        .unwrap(),
+                );
+            }
+        }
+    }
+
     /// One and two threads give the same bits, forward and backward (samples summed in order).
     #[test]
     fn threads_change_no_bit() {
@@ -619,13 +886,13 @@ mod tests {
                 .build()
                 .unwrap()
         };
-        let one = pool(1).install(|| backward_host(&x, &w, &d, b, g, true));
-        let two = pool(2).install(|| backward_host(&x, &w, &d, b, g, true));
+        let one = pool(1).install(|| backward_host(&x, &w, &d, b, g, &[8], true));
+        let two = pool(2).install(|| backward_host(&x, &w, &d, b, g, &[8], true));
         assert_eq!(one, two);
         for batch in [1, 3] {
             let xs = &x[..batch * n_in];
-            let f1 = pool(1).install(|| forward_host(xs, &w, &[0.5; 8], batch, g));
-            let f2 = pool(2).install(|| forward_host(xs, &w, &[0.5; 8], batch, g));
+            let f1 = pool(1).install(|| forward_host(xs, &w, &[0.5; 8], batch, g, &[8]));
+            let f2 = pool(2).install(|| forward_host(xs, &w, &[0.5; 8], batch, g, &[8]));
             assert_eq!(f1, f2, "forward, batch {batch}");
         }
     }
