@@ -770,8 +770,18 @@ mod tests {
     /// unequal groups, stride 2.
     #[test]
     fn groups_match_one_burn_conv_per_group() {
-        let cases: [(usize, usize, &[usize], usize, usize, usize, usize, usize); 4] = [
-            // (batch, cin_g, couts, h, w, kernel, stride, pad)
+        // (batch, cin_g, couts, h, w, kernel, stride, pad)
+        type Case = (
+            usize,
+            usize,
+            &'static [usize],
+            usize,
+            usize,
+            usize,
+            usize,
+            usize,
+        );
+        let cases: [Case; 4] = [
             (2, 3, &[7], 6, 5, 3, 1, 1),
             (2, 4, &[2, 1, 3], 7, 6, 3, 1, 1),
             (1, 2, &[3, 5], 8, 7, 3, 2, 1),
