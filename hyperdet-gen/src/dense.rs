@@ -857,18 +857,8 @@ mod tests {
                 }
                 assert_close(
                     &format!("{what} db"),
-                    &bias
-                        .grad(&go)
-                        .expect("ours")
-                        .into_data()
-                        .to_vec::<f32>()
-                        .unwrap(),
-                    &bias
-                        .grad(&gt)
-                        .expect("theirs")
-                        .into_data()
-                        .to_vec::<f32>()
-                        .unwrap(),
+                    &vec_of(bias.grad(&go).expect("ours").unsqueeze::<4>()),
+                    &vec_of(bias.grad(&gt).expect("theirs").unsqueeze::<4>()),
                 );
             }
         }
