@@ -78,6 +78,8 @@ enum BenchCommand {
 }
 
 fn main() -> std::process::ExitCode {
+    // Before any thread or large buffer: glibc keeps large blocks for reuse (run::malloc).
+    hyperdet_train::run::malloc::configure();
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
