@@ -4,9 +4,10 @@
 //! a fresh `mmap` and unmaps it on free, and gives the heap's free top back to the kernel
 //! beyond 128 KiB. A training step allocates and frees the same few hundred buffers of
 //! 0.1-10 MB every step (activations, unfolded inputs, gradients), so each step paid the page
-//! faults and zeroing of fresh pages again: 10 % of a CenterPoint smoke training step's perf
-//! samples were in the kernel's fault, unmap and page-clearing paths. With large blocks taken
-//! from the heap and the heap kept, the pages are reused: the step went 182-190 -> 149-154 ms
+//! faults and zeroing of fresh pages again: 20 % of the perf samples of a CenterPoint smoke
+//! `bench det` were in the kernel, most in its page-fault, unmap, page-clearing and memory
+//! accounting paths (5.7 % after). With large blocks taken from the heap and the heap kept,
+//! the pages are reused: the step went 182-190 -> 149-154 ms
 //! and the forward 27.2-28.4 -> 23.9-24.7 ms (three interleaved rounds, one thread, Zen 5
 //! "AMD EPYC"; the PyTorch + spconv reference measured 248-250 ms either way).
 //!
