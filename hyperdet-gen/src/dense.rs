@@ -395,8 +395,8 @@ pub fn gemm_into(
 /// operand read along `k` element by element and repeats that for few rows: measured on a Zen 5
 /// core (AVX-512 kernels), `[64 x 1024] [576 x 1024]^T` 1.19 ms that way and 0.33 ms with the
 /// transposes, `[2 x 1024] [288 x 1024]^T` 0.43 ms and 0.04 ms as dot products; on AVX2
-/// kernels 0.75 -> 0.62 and 0.10 -> 0.04 ms. From 128 rows on the crate's path was as fast or
-/// faster (with 256-long rows).
+/// kernels 0.75 -> 0.62 and 0.10 -> 0.04 ms. At 128 rows the transposes won with 1024-long rows
+/// and lost with 256-long ones; from 256 rows the crate's path was faster in both.
 const FEW_ROWS: usize = 64;
 
 /// `dst = a b^T` (or `+=`) for `a [m x k]` and `b [n x k]`, both row-major, `m <= FEW_ROWS`:
@@ -791,10 +791,6 @@ mod tests {
         }
     }
 
-    /// Output and the gradients of `sum(out * R)` for input, weight and bias against burn's
-    /// own `Conv2d` (its 3D-kernel path) on the autodiff device, and the inference path
-    /// against it on the plain device: strides 1 and 2, odd map sizes, 1 x 1 and 3 x 3
-    /// kernels, with and without bias, batch 1 and 3.
     /// Every layout of [`gemm_into`] (and so the few-rows paths: dot products up to four rows
     /// of `a b^T`, transposes up to `FEW_ROWS`, the `gemm` crate beyond) against a triple loop
     /// in `f64`, overwriting and accumulating.
@@ -837,6 +833,10 @@ mod tests {
         }
     }
 
+    /// Output and the gradients of `sum(out * R)` for input, weight and bias against burn's
+    /// own `Conv2d` (its 3D-kernel path) on the autodiff device, and the inference path
+    /// against it on the plain device: strides 1 and 2, odd map sizes, 1 x 1 and 3 x 3
+    /// kernels, with and without bias, batch 1 and 3.
     #[test]
     fn matches_burn_conv2d_forward_and_gradients() {
         let cases = [

@@ -7,9 +7,9 @@
 //! faults and zeroing of fresh pages again: 20 % of the perf samples of a CenterPoint smoke
 //! `bench det` were in the kernel, most in its page-fault, unmap, page-clearing and memory
 //! accounting paths (5.7 % after). With large blocks taken from the heap and the heap kept,
-//! the pages are reused: the step went 182-190 -> 149-154 ms
-//! and the forward 27.2-28.4 -> 23.9-24.7 ms (three interleaved rounds, one thread, Zen 5
-//! "AMD EPYC"; the PyTorch + spconv reference measured 248-250 ms either way).
+//! the pages are reused: the step went 182-190 -> 149-154 ms and the forward 27.2-28.4 ->
+//! 23.9-24.7 ms (three interleaved rounds, one thread, Zen 5 "AMD EPYC"; the PyTorch + spconv
+//! reference measured 248-250 ms either way).
 //!
 //! [`configure`] sets `M_MMAP_THRESHOLD` to 32 MiB (glibc's largest; bigger blocks are still
 //! mapped and returned) and `M_TRIM_THRESHOLD` to 1 GiB, once, at start. The process keeps what
