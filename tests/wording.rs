@@ -52,7 +52,7 @@ fn whole_word_hits(text: &str, word: &str) -> Vec<(usize, String)> {
             let b = a + word.len();
             let word_char = |c: u8| c.is_ascii_alphanumeric() || c == b'_';
             let before = a == 0 || !word_char(bytes[a - 1]);
-            // "sessions" is the same word; any other continuation is another word.
+            // The plural (an "s" after it) is the same word; any other continuation is another word.
             let after = b >= bytes.len() || !word_char(bytes[b]) || lower[b..].starts_with("s");
             if before && after {
                 hits.push((i + 1, line.trim().to_string()));

@@ -280,9 +280,16 @@ pub fn render_bev(panels: &[BevPanel], style: &BevStyle) -> Image {
         }
         let pc = render_panel(panel, &g, &lut);
         cv.blit(&pc, ox as i64, g.title_h as i64);
-        let title = fit(&panel.title, g.px, g.ts);
-        let tx = ox + (g.px - text_w(&title, g.ts)) / 2.0;
-        cv.text(tx, 6.0, &title, g.ts, LIGHT_TEXT);
+        // A title too long for the panel at the panel's text scale drops to scale 1 before it
+        // is cut.
+        let ts = if text_w(&panel.title, g.ts) > g.px {
+            1
+        } else {
+            g.ts
+        };
+        let title = fit(&panel.title, g.px, ts);
+        let tx = ox + (g.px - text_w(&title, ts)) / 2.0;
+        cv.text(tx, 6.0, &title, ts, LIGHT_TEXT);
     }
     // Colour bar: +limit at the top, -limit at the bottom.
     let (top, bot) = (g.title_h + g.px * 0.15, g.title_h + g.px * 0.85);

@@ -40,9 +40,16 @@ pub struct InferArgs {
     /// The detector's experiment config (its model and evaluation protocol).
     #[arg(long)]
     pub detector: PathBuf,
-    /// The detector's checkpoint.
+    /// The detector's checkpoint (required unless --untrained).
     #[arg(long)]
-    pub checkpoint: PathBuf,
+    pub checkpoint: Option<PathBuf>,
+    /// A latency benchmark that needs no trained model: the detector and the generator's
+    /// network start from their configs' seeded initial weights (their cost does not depend on
+    /// the weights), and recovery reads the condition's own views in place of the untrained
+    /// network's output, so that the generated points are as many as the condition's occupied
+    /// cells rather than noise. The boxes mean nothing (--eval is refused).
+    #[arg(long)]
+    pub untrained: bool,
     /// The generator: a distillation config (its one-step student) or a train-gen config (its
     /// sampler). Without it the detector sees the refined cloud.
     #[arg(long)]
@@ -117,6 +124,8 @@ pub struct InferReport {
     /// Wall time over keyframes (1000 / throughput).
     pub wall_ms_per_keyframe: f64,
     pub mean_points: f64,
+    /// Initial weights (`--untrained`): the timings hold, the boxes mean nothing.
+    pub untrained: bool,
 }
 
 fn quantile(v: &[f64], q: f64) -> f64 {
@@ -148,6 +157,12 @@ pub fn infer_main(a: &InferArgs) -> Result<()> {
         print!("{}", render(&report));
     }
     if a.eval {
+        if a.untrained && a.eval {
+            bail!("--untrained gives boxes of untrained weights: --eval would score nothing real");
+        }
+        if a.untrained && a.checkpoint.is_some() {
+            bail!("--untrained starts from initial weights: drop --checkpoint (or --untrained)");
+        }
         let det = ExperimentConfig::load(&a.detector)?;
         let root = a.data.clone().unwrap_or(det.data.root.clone());
         let ds = Dataset::open(&root)?;
@@ -174,7 +189,11 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
     // dataset inferred on.
     let generator = match &a.generator {
         Some(g) => {
-            let mut g = Generator::load(g, None, None, a.out_dir.as_deref(), &device)?;
+            let mut g = if a.untrained {
+                Generator::untrained(g, &device)?
+            } else {
+                Generator::load(g, None, None, a.out_dir.as_deref(), &device)?
+            };
             g.cfg.data.root = root.clone();
             Some(g)
         }
@@ -194,10 +213,15 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
         None => crate::det::data::refine_config(&det.data),
     };
     let ds = Dataset::open(&root).with_context(|| format!("opening dataset {}", root.display()))?;
-    let ck = Checkpoint::read(&a.checkpoint)?;
-    let model = ck
-        .load_module(MODEL_GROUP, init_model(&det, &device)?)?
-        .valid();
+    let model = match (&a.checkpoint, a.untrained) {
+        (_, true) => init_model(&det, &device)?.valid(),
+        (Some(ck), false) => Checkpoint::read(ck)?
+            .load_module(MODEL_GROUP, init_model(&det, &device)?)?
+            .valid(),
+        (None, false) => {
+            bail!("--checkpoint is required (or --untrained for a latency benchmark)")
+        }
+    };
     let mut tokens: Vec<String> = ds
         .split_keyframes(&a.split)?
         .into_iter()
@@ -275,10 +299,12 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
             let cloud = match &generator {
                 Some(g) => {
                     let cond = condition_batch(&[&r.cloud], &g.cfg.views)?;
+                    let stand_in = a.untrained.then(|| cond.data.clone());
                     lap(4, &mut t);
                     let (pred, _) = g.predict_from(cond, &[r.token.as_str()], &device)?;
                     lap(5, &mut t);
-                    let rec = recover(&pred, &r.cloud, &g.cfg.views, &g.cfg.recovery)?;
+                    let views = stand_in.as_deref().unwrap_or(&pred);
+                    let rec = recover(views, &r.cloud, &g.cfg.views, &g.cfg.recovery)?;
                     lap(6, &mut t);
                     rec.cloud
                 }
@@ -342,6 +368,7 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
         period_ms: a.period_ms,
         wall_ms_per_keyframe: wall / n as f64,
         mean_points: points as f64 / n as f64,
+        untrained: a.untrained,
     };
     Ok((sub, report))
 }
@@ -364,6 +391,13 @@ pub fn render(r: &InferReport) -> String {
         r.resolution.map_or("-".into(), |x| x.to_string()),
         r.mean_points
     );
+    if r.untrained {
+        s.insert_str(
+            0,
+            "untrained weights (a latency benchmark: recovery reads the condition's own views; the boxes mean nothing)\n",
+        );
+    }
+    s.insert_str(0, &format!("{}\n", crate::run::machine::cpu_model()));
     for st in &r.stages {
         s.push_str(&format!(
             "| {} | {:.1} | {:.1} |\n",

@@ -74,7 +74,7 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
     let work = d.path().join("work");
     let exp = repo().join("experiments/smoke.toml");
     let err = ok(&reproduce(&exp, &work));
-    assert!(err.contains("21 of 21 stages ran"), "{err}");
+    assert!(err.contains("25 of 25 stages ran"), "{err}");
     let run = work.join("smoke");
     let t = |n: &str| json(&run.join("tables").join(format!("{n}.json")));
     for n in [
@@ -98,6 +98,25 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
         "2 detectors x 5 inputs"
     );
     assert_finite(&t1, &["mAP", "score"]);
+    // VoxelNeXt's single-sweep and refined rows ran three seeds (mean +- std), the others one;
+    // every row but single sweep says how it stands against its reference row.
+    let rows1 = t1["rows"].as_array().unwrap();
+    let seeds: Vec<f64> = rows1.iter().map(|r| r["seeds"].as_f64().unwrap()).collect();
+    assert_eq!(seeds, [3.0, 3.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+    for r in &rows1[..2] {
+        assert!(r["mAP std"].as_f64().is_some_and(f64::is_finite), "{r}");
+    }
+    assert!(rows1[2]["mAP std"].is_null(), "one seed: no std");
+    let note = |i: usize| rows1[i]["what the row shows"].as_str().unwrap().to_string();
+    assert!(note(1).starts_with("vs single sweep: mAP "), "{}", note(1));
+    assert!(note(2).starts_with("vs refined: one seed"), "{}", note(2));
+    // The run ends with what its tables can show.
+    let tail = err.trim_end().lines().last().unwrap();
+    assert!(tail.contains("not what the method does"), "{tail}");
+    assert!(
+        err.contains("Table 1: of the 8 rows read against a reference row"),
+        "{err}"
+    );
     assert_finite(
         &t("table2"),
         &["accumulated", "+ validation", "+ compensation"],
@@ -124,7 +143,19 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
         .iter()
         .filter(|r| r["stage"].as_str().unwrap().starts_with("infer:"))
         .collect();
-    assert_eq!(infer_rows.len(), 12, "10 stages, their sum and end to end");
+    assert_eq!(
+        infer_rows.len(),
+        14,
+        "paced latency, 10 stages, their sum, queued end to end, wall per keyframe"
+    );
+    assert!(
+        infer_rows[0]["stage"]
+            .as_str()
+            .unwrap()
+            .contains("released every 500 ms"),
+        "the headline is the paced latency: {}",
+        infer_rows[0]
+    );
     for r in infer_rows {
         assert!(
             r["median ms"]
@@ -154,7 +185,7 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
     let first = std::fs::read_to_string(run.join("tables/tables.md")).unwrap();
     let o = reproduce(&exp, &work);
     let err = ok(&o);
-    assert!(err.contains("0 of 21 stages ran, 21 cached"), "{err}");
+    assert!(err.contains("0 of 25 stages ran, 25 cached"), "{err}");
     assert_eq!(
         std::fs::read_to_string(run.join("tables/tables.md")).unwrap(),
         first
@@ -167,7 +198,7 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
         .output()
         .unwrap();
     let err = ok(&o);
-    assert_eq!(err.matches("  cached  ").count(), 21, "{err}");
+    assert_eq!(err.matches("  cached  ").count(), 25, "{err}");
     let o = hyperdet().arg("tables").arg(&run).output().unwrap();
     ok(&o);
     assert_eq!(

@@ -9,6 +9,7 @@
 //! resumes); a cache of another key is rebuilt, said on stderr.
 
 use anyhow::{Context, Result, bail};
+use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use hyperdet_data::Dataset;
 use hyperdet_data::cloud::{HyperCloud, Origin};
@@ -29,7 +30,9 @@ use super::data::{
     EnhanceEntry, EnhanceKey, EnhancedCache, GenFrame, GeneratorKey, load_frames, measured_only,
 };
 use super::distill::{Distill, DistillConfig};
-use super::train::{checkpoint_path, keyframe_noise, load_sampler, sample_with, view_indices};
+use super::train::{
+    checkpoint_path, init_net, keyframe_noise, load_sampler, sample_with, view_indices,
+};
 use crate::run::progress::bar;
 
 /// Options of one [`enhance`] call.
@@ -166,6 +169,41 @@ impl Generator {
             net,
             sampler: Sampler::Teacher,
             checkpoint: ck,
+            device: device.clone(),
+        })
+    }
+
+    /// The generator of a config with freshly initialised weights (its `train.seed`), for
+    /// latency benchmarks that need no trained checkpoint: a `distill` config gives its
+    /// student (one network evaluation per view and tau), a `train-gen` config its sampler.
+    pub fn untrained(path: &Path, device: &Device) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading config {}", path.display()))?;
+        if DistillConfig::is_distill(&text) {
+            let d = Distill::load(path, None, None)?;
+            let net = init_net(&d.teacher, device)?.valid();
+            return Ok(Self {
+                name: d.cfg.name.clone(),
+                run_dir: d.run_dir(),
+                sampler: Sampler::Student {
+                    cm: d.consistency(),
+                    taus: d.cfg.sample.taus.clone(),
+                },
+                checkpoint: d.checkpoint(),
+                cfg: d.teacher,
+                net,
+                device: device.clone(),
+            });
+        }
+        let cfg = GenConfig::load(path)?;
+        let net = init_net(&cfg, device)?.valid();
+        Ok(Self {
+            name: cfg.name.clone(),
+            run_dir: cfg.run_dir(),
+            checkpoint: checkpoint_path(&cfg.run_dir()),
+            cfg,
+            net,
+            sampler: Sampler::Teacher,
             device: device.clone(),
         })
     }

@@ -250,11 +250,13 @@ fn work(s: &Stage, device: DeviceChoice) -> Result<Json> {
             generator,
             split,
             max_frames,
+            period_ms,
         } => {
             let out = s.dir.join("results.json");
-            let a = crate::infer::InferArgs {
+            let mut a = crate::infer::InferArgs {
                 detector: detector.clone(),
-                checkpoint: checkpoint.clone(),
+                checkpoint: Some(checkpoint.clone()),
+                untrained: false,
                 generator: Some(generator.clone()),
                 data: Some(s.root.clone()),
                 out_dir: None,
@@ -266,12 +268,20 @@ fn work(s: &Stage, device: DeviceChoice) -> Result<Json> {
                 json: false,
                 device: Some(device),
             };
+            // Throughput-bound first (every keyframe released at once: each waits behind the
+            // previous one), then paced at the sensor's period (release to boxes).
             let (sub, report) = crate::infer::infer(&a)?;
             sub.write(&out)?;
             eprint!("{}", crate::infer::render(&report));
-            Ok(
-                json!({ "report": serde_json::to_value(&report)?, "threads": rayon::current_num_threads() }),
-            )
+            a.period_ms = Some(*period_ms);
+            let (_, paced) = crate::infer::infer(&a)?;
+            eprint!("{}", crate::infer::render(&paced));
+            Ok(json!({
+                "report": serde_json::to_value(&report)?,
+                "paced": serde_json::to_value(&paced)?,
+                "threads": rayon::current_num_threads(),
+                "cpu": crate::run::machine::cpu_model(),
+            }))
         }
     }
 }

@@ -95,6 +95,40 @@ pub struct Table1Section {
     pub detectors: Vec<String>,
     #[serde(default)]
     pub inputs: Vec<Input>,
+    /// Detector training seeds (`train.seed` of each run): a row trained under several seeds
+    /// reports the mean and the standard deviation over them, and says whether it differs from
+    /// its reference row beyond the seeds' spread. Empty: one run per row with the detector's
+    /// own seed.
+    #[serde(default)]
+    pub seeds: Vec<u64>,
+    /// The inputs whose rows run every seed (default: all); the other rows run the first seed.
+    #[serde(default)]
+    pub seeded_inputs: Option<Vec<Input>>,
+    /// The detectors whose rows run every seed (default: all); the others run the first seed.
+    #[serde(default)]
+    pub seeded_detectors: Option<Vec<String>>,
+}
+
+impl Table1Section {
+    /// The seeds of one row: `None` keeps the detector's own `train.seed`.
+    pub fn row_seeds(&self, detector: &str, input: Input) -> Vec<Option<u64>> {
+        let Some(&first) = self.seeds.first() else {
+            return vec![None];
+        };
+        let all_inputs = self
+            .seeded_inputs
+            .as_ref()
+            .is_none_or(|v| v.contains(&input));
+        let all_dets = self
+            .seeded_detectors
+            .as_ref()
+            .is_none_or(|v| v.iter().any(|d| d == detector));
+        if all_inputs && all_dets {
+            self.seeds.iter().map(|&s| Some(s)).collect()
+        } else {
+            vec![Some(first)]
+        }
+    }
 }
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -117,6 +151,11 @@ pub struct RuntimeSection {
     /// Keyframes timed (the first ones of the validation split in time order).
     #[serde(default = "default_runtime_frames")]
     pub max_frames: usize,
+    /// The paced run releases keyframe k at k times this many milliseconds (a sensor's keyframe
+    /// period; TruckScenes' keyframes come at 2 Hz): its release-to-boxes latency is the
+    /// table's headline. A second run releases every keyframe at once (throughput-bound).
+    #[serde(default = "default_runtime_period")]
+    pub period_ms: f64,
 }
 
 fn default_runtime_input() -> Input {
@@ -124,6 +163,9 @@ fn default_runtime_input() -> Input {
 }
 fn default_runtime_frames() -> usize {
     8
+}
+fn default_runtime_period() -> f64 {
+    500.0
 }
 
 /// The BEV figure (single sweep / refined / hyper cloud of one validation keyframe).
@@ -151,6 +193,10 @@ fn default_extent() -> f32 {
 #[serde(deny_unknown_fields)]
 pub struct ExperimentFile {
     pub name: String,
+    /// What this experiment's tables can and cannot show, in a sentence or two: printed at
+    /// the end of the run and under the tables (part of no stage's key).
+    #[serde(default)]
+    pub note: Option<String>,
     /// Where the content-addressed stage outputs and this experiment's tables go.
     #[serde(default = "default_work")]
     pub work_dir: PathBuf,
@@ -400,6 +446,33 @@ impl Experiment {
         for d in &f.table1.detectors {
             if !f.detector.contains_key(d) {
                 bail!("table1.detectors: no [detector.{d}] table");
+            }
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for s in &f.table1.seeds {
+            if !seen.insert(*s) {
+                bail!("table1.seeds: seed {s} is listed twice");
+            }
+        }
+        let has_seeds = !f.table1.seeds.is_empty();
+        if let Some(v) = &f.table1.seeded_inputs {
+            if !has_seeds {
+                bail!("table1.seeded_inputs needs table1.seeds");
+            }
+            for i in v {
+                if !f.table1.inputs.contains(i) {
+                    bail!("table1.seeded_inputs: {} is not in table1.inputs", i.name());
+                }
+            }
+        }
+        if let Some(v) = &f.table1.seeded_detectors {
+            if !has_seeds {
+                bail!("table1.seeded_detectors needs table1.seeds");
+            }
+            for d in v {
+                if !f.table1.detectors.contains(d) {
+                    bail!("table1.seeded_detectors: {d} is not in table1.detectors");
+                }
             }
         }
         let uses = |i: Input| f.table1.inputs.contains(&i) || f.table3.generators.contains(&i);

@@ -18,8 +18,25 @@ use nalgebra::{Point3, Quaternion, UnitQuaternion};
 use serde_json::Value as Json;
 use std::path::{Path, PathBuf};
 
-/// Predictions below this score are not drawn.
-pub const MIN_SCORE: f64 = 0.3;
+/// Predictions below this score are not drawn: a score a trained detector's output is read at
+/// (an untrained one scores hundreds of boxes above 0.3).
+pub const MIN_SCORE: f64 = 0.5;
+
+/// Below this validation mAP the figure's title says the detector is barely trained.
+pub const BARELY_TRAINED_MAP: f64 = 0.05;
+
+/// The hyper panel's title: the cloud, the boxes drawn, and the detector's mAP (with a warning
+/// when it is too low for the boxes to mean anything).
+pub fn hyper_title(cloud: &str, points: usize, boxes: usize, map: Option<f64>) -> String {
+    let mut t = format!("{cloud} ({points} pts), {boxes} boxes >= {MIN_SCORE}");
+    if let Some(m) = map {
+        t += &format!(", mAP {m:.3}");
+        if m < BARELY_TRAINED_MAP {
+            t += ": detector barely trained";
+        }
+    }
+    t
+}
 
 fn points(c: &HyperCloud) -> Vec<BevPoint> {
     c.points
@@ -142,7 +159,12 @@ pub fn bev(work: &Path, r: &RenderRefs, out: &Path) -> Result<()> {
             pred: Vec::new(),
         },
         BevPanel {
-            title: format!("{} ({} pts)", r.title, hyper.len()),
+            title: hyper_title(
+                &r.title,
+                hyper.len(),
+                pred.len(),
+                det.get("mean_ap").and_then(Json::as_f64),
+            ),
             points: points(&hyper),
             gt,
             pred,
@@ -183,7 +205,10 @@ pub fn write_all(work: &Path, rec: &PlanRecord, dir: &Path) -> Result<Vec<PathBu
         .base
         .table1
         .iter()
-        .map(|(d, i, s)| (format!("{d} / {}", i.name()), stage(s)))
+        .map(|r| {
+            let label = format!("{} / {}", r.detector, r.input.name());
+            (label, stage(&r.stages[0]))
+        })
         .collect();
     for (name, title, set) in [
         ("curves_generators.png", "generator training loss", &runs),
@@ -232,8 +257,9 @@ pub fn write_all(work: &Path, rec: &PlanRecord, dir: &Path) -> Result<Vec<PathBu
             .map(|(a, b)| format!("{a:.0}-{b:.0} m"))
             .collect();
         let mut series = Vec::new();
-        for (d, i, s) in &rec.base.table1 {
-            let r = read_result(&work.join("stages").join(s))?;
+        for row in &rec.base.table1 {
+            let (d, i) = (&row.detector, row.input);
+            let r = read_result(&work.join("stages").join(&row.stages[0]))?;
             let aps: Vec<f64> = (0..RANGE_BANDS.len())
                 .map(|k| {
                     r.pointer(&format!("/range_ap/{k}/mean_ap"))

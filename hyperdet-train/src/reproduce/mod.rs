@@ -147,6 +147,10 @@ pub fn reproduce_main(a: &ReproduceArgs) -> Result<()> {
         );
     }
     s += &format!("tables and figures in {}\n", out.display());
+    let verdict = tables::verdict(&p.work, &rec)?;
+    if !verdict.is_empty() {
+        s += &format!("{verdict}\n");
+    }
     eprint!("{s}");
     hyperdet_data::atomic::write_atomic(&out.join("summary.txt"), s.as_bytes())?;
     Ok(())
@@ -163,7 +167,8 @@ fn write_plan(out: &Path, rec: &PlanRecord) -> Result<()> {
 /// Tables (and figures) of a plan into `out`; the tables' Markdown.
 fn render_outputs(work: &Path, rec: &PlanRecord, out: &Path, figures: bool) -> Result<String> {
     let tables = tables::build_all(work, rec)?;
-    let md = tables::write_all(&out.join("tables"), &tables)?;
+    let verdict = tables::verdict(work, rec)?;
+    let md = tables::write_all_with(&out.join("tables"), &tables, &verdict)?;
     if figures {
         let written = figures_out::write_all(work, rec, &out.join("figures"))?;
         for f in written {
@@ -232,7 +237,8 @@ pub fn tables_main(a: &TablesArgs) -> Result<()> {
         (work, rec, a.run.clone())
     };
     let tables = tables::build_all(&work, &rec)?;
-    let md = tables::write_all(&out.join("tables"), &tables)?;
+    let verdict = tables::verdict(&work, &rec)?;
+    let md = tables::write_all_with(&out.join("tables"), &tables, &verdict)?;
     println!("{md}");
     let pending = tables::pending_rows(&tables);
     if pending > 0 {
@@ -314,7 +320,9 @@ mod tests {
         assert_eq!(t1.rows.len(), 10);
         // Table 1's ten rows, Table 3's three, the two runs of the recovery sweep.
         assert_eq!(tables::pending_rows(&none), 10 + 3 + 2);
-        let (_, _, stage) = &rec.base.table1[0];
+        // A row of one run (VoxelNeXt on the diffusion input); a row of three seeds stays
+        // pending until all three have finished.
+        let stage = &rec.base.table1[2].stages[0];
         let dir = pl.work.join("stages").join(stage);
         std::fs::create_dir_all(&dir).unwrap();
         let record = serde_json::json!({"key": null, "result": {
@@ -323,7 +331,7 @@ mod tests {
         let some = tables::build_all(&pl.work, &rec).unwrap();
         assert_eq!(tables::pending_rows(&some), 10 + 3 + 2 - 1);
         let md = some.iter().find(|t| t.name == "table1").unwrap().markdown();
-        assert!(md.contains("| 0.2500 | 0.5000 | NDS |"), "{md}");
+        assert!(md.contains("| 1 | 0.2500 | - | 0.5000 | - | NDS |"), "{md}");
         // A record that cannot be read is an error, not a pending row.
         std::fs::write(exec::record_path(&dir), "{not json").unwrap();
         let err = tables::build_all(&pl.work, &rec).unwrap_err();
@@ -335,12 +343,15 @@ mod tests {
         let text = std::fs::read_to_string(smoke()).unwrap();
         let (p, rec) = plan_text(&text).unwrap();
         let kinds: Vec<&str> = p.stages.iter().map(|s| s.kind).collect();
-        // dataset, quality, refine, 2 generators, distill, 3 enhance, 10 detector rows, infer,
-        // and the recovery sweep's one extra enhance (one sampling pass for both thresholds).
-        assert_eq!(kinds.iter().filter(|k| **k == "train-det").count(), 10);
+        // dataset, quality, refine, 2 generators, distill, 3 enhance, 10 detector rows (two of
+        // them under 3 seeds: 14 trainings), infer, and the recovery sweep's one extra enhance
+        // (one sampling pass for both thresholds).
+        assert_eq!(kinds.iter().filter(|k| **k == "train-det").count(), 14);
         assert_eq!(kinds.iter().filter(|k| **k == "train-gen").count(), 2);
         assert_eq!(kinds.iter().filter(|k| **k == "enhance").count(), 4);
-        assert_eq!(p.stages.len(), 21);
+        assert_eq!(p.stages.len(), 25);
+        let seeds: Vec<usize> = rec.base.table1.iter().map(|r| r.stages.len()).collect();
+        assert_eq!(seeds, [3, 3, 1, 1, 1, 1, 1, 1, 1, 1]);
         for (i, s) in p.stages.iter().enumerate() {
             assert!(
                 s.deps.iter().all(|d| *d < i),
@@ -371,7 +382,8 @@ mod tests {
     fn a_change_reruns_only_the_stages_it_reaches() {
         let text = std::fs::read_to_string(smoke()).unwrap();
         let (base, _) = plan_text(&text).unwrap();
-        // VoxelNeXt's learning rate: only its five rows and the infer stage change.
+        // VoxelNeXt's learning rate: only its five rows (nine trainings: two rows under three
+        // seeds) and the infer stage change.
         let lr = text.replacen("lr = 3e-3", "lr = 2e-3", 1);
         let (p, _) = plan_text(&lr).unwrap();
         let changed: Vec<&str> = p
@@ -382,7 +394,7 @@ mod tests {
             .collect();
         assert_eq!(
             changed,
-            vec!["train-det"; 5]
+            vec!["train-det"; 9]
                 .into_iter()
                 .chain(["infer"])
                 .collect::<Vec<_>>()
@@ -468,5 +480,73 @@ mod tests {
             e.contains("/nonexistent/truckscenes does not exist") && e.contains("--data"),
             "{e}"
         );
+        let e = err(text.replace("seeds = [0, 1, 2]", "seeds = [0, 1, 1]"));
+        assert!(e.contains("table1.seeds: seed 1 is listed twice"), "{e}");
+        let e = err(text.replace(
+            "seeded_inputs = [\"single_sweep\", \"refined\"]",
+            "seeded_inputs = [\"single_sweep\", \"refined\"]\nseeded_inpts = []",
+        ));
+        assert!(e.contains("seeded_inpts"), "{e}");
+        let e = err(text.replace(
+            "seeded_detectors = [\"voxelnext\"]",
+            "seeded_detectors = [\"pointpillars\"]",
+        ));
+        assert!(
+            e.contains("table1.seeded_detectors: pointpillars is not in table1.detectors"),
+            "{e}"
+        );
+        let e = err(text.replace("seeds = [0, 1, 2]\n", ""));
+        assert!(e.contains("table1.seeded_inputs needs table1.seeds"), "{e}");
+    }
+
+    /// A seed equal to the detector's own `train.seed` is the unseeded run (same stage); the
+    /// other seeds are new stages whose config differs only in `train.seed`.
+    #[test]
+    fn a_seeded_row_shares_its_first_seed_with_the_unseeded_run() {
+        let text = std::fs::read_to_string(smoke()).unwrap();
+        let (seeded, rec) = plan_text(&text).unwrap();
+        let plain = text.replace("seeds = [0, 1, 2]\n", "").replace(
+            "seeded_inputs = [\"single_sweep\", \"refined\"]\nseeded_detectors = [\"voxelnext\"]\n",
+            "",
+        );
+        let (unseeded, plain_rec) = plan_text(&plain).unwrap();
+        assert_eq!(plain_rec.base.table1.len(), rec.base.table1.len());
+        for (a, b) in rec.base.table1.iter().zip(&plain_rec.base.table1) {
+            assert_eq!(a.stages[0], b.stages[0], "{} / {:?}", a.detector, a.input);
+        }
+        let row = &rec.base.table1[0];
+        assert_eq!(row.seeds, [Some(0), Some(1), Some(2)]);
+        let seed_of = |p: &Planner, dir: &str| {
+            let st = p.stages.iter().find(|s| s.dir_name() == dir).unwrap();
+            let plan::Job::TrainDet { config } = &st.job else {
+                panic!("not a detector stage")
+            };
+            config["train"]["seed"].as_integer().unwrap()
+        };
+        let seeds: Vec<i64> = row.stages.iter().map(|d| seed_of(&seeded, d)).collect();
+        assert_eq!(seeds, [0, 1, 2]);
+        assert_eq!(seed_of(&unseeded, &plain_rec.base.table1[0].stages[0]), 0);
+        assert_eq!(hashes(&seeded).len(), hashes(&unseeded).len() + 4);
+    }
+
+    /// Mean and sample std against hand values; the separation rule (every seed beats every
+    /// seed of the reference) on overlapping and disjoint ranges.
+    #[test]
+    fn seed_statistics_and_separation() {
+        use tables::{Separation, mean_std, separation};
+        let (m, s) = mean_std(&[0.1, 0.2, 0.6]);
+        assert!((m - 0.3).abs() < 1e-12);
+        // deviations -0.2, -0.1, 0.3: squares 0.04 + 0.01 + 0.09 = 0.14, / 2 = 0.07
+        assert!((s - 0.07f64.sqrt()).abs() < 1e-12, "{s}");
+        assert!(mean_std(&[0.5]).1.is_nan());
+        assert_eq!(separation(&[0.3, 0.4], &[0.1, 0.29]), Separation::Higher);
+        assert_eq!(separation(&[0.1, 0.2], &[0.25, 0.3]), Separation::Lower);
+        assert_eq!(separation(&[0.1, 0.3], &[0.25, 0.4]), Separation::Within);
+        assert_eq!(
+            separation(&[0.3, 0.4], &[0.3, 0.1]),
+            Separation::Within,
+            "a tie overlaps"
+        );
+        assert_eq!(separation(&[0.9], &[0.1, 0.2]), Separation::Unknown);
     }
 }

@@ -56,6 +56,8 @@ pub enum Job {
         generator: PathBuf,
         split: String,
         max_frames: usize,
+        /// The paced run's release period.
+        period_ms: f64,
     },
 }
 
@@ -81,12 +83,62 @@ impl Stage {
     }
 }
 
+/// One Table 1 row: a detector on an input, trained once per seed.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(from = "Table1RowRecord")]
+pub struct Table1Row {
+    pub detector: String,
+    pub input: Input,
+    /// The `train-det` stage of each seed (the first one is the row's run for the runtime
+    /// table and the figure).
+    pub stages: Vec<String>,
+    /// The seed of each stage: `None` where the detector kept its own `train.seed`.
+    pub seeds: Vec<Option<u64>>,
+}
+
+/// A Table 1 row as `plan.json` holds it: the current form, or the `[detector, input, stage]`
+/// triple of plans written before rows had seeds (read as one run with the detector's seed).
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum Table1RowRecord {
+    Seeded {
+        detector: String,
+        input: Input,
+        stages: Vec<String>,
+        seeds: Vec<Option<u64>>,
+    },
+    Single(String, Input, String),
+}
+
+impl From<Table1RowRecord> for Table1Row {
+    fn from(r: Table1RowRecord) -> Self {
+        match r {
+            Table1RowRecord::Seeded {
+                detector,
+                input,
+                stages,
+                seeds,
+            } => Table1Row {
+                detector,
+                input,
+                stages,
+                seeds,
+            },
+            Table1RowRecord::Single(detector, input, stage) => Table1Row {
+                detector,
+                input,
+                stages: vec![stage],
+                seeds: vec![None],
+            },
+        }
+    }
+}
+
 /// Where a table's rows come from: stage directory names under `<work_dir>/stages`.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct Rows {
-    /// `(detector, input, stage)`.
     #[serde(default)]
-    pub table1: Vec<(String, Input, String)>,
+    pub table1: Vec<Table1Row>,
     #[serde(default)]
     pub table2: Option<String>,
     /// `(generator, enhance stage, index of the recovery row in its report)`.
@@ -138,6 +190,9 @@ pub struct PlanRecord {
     pub base: Rows,
     pub sweeps: Vec<SweepRows>,
     pub render: Option<RenderRefs>,
+    /// The experiment file's `note`.
+    #[serde(default)]
+    pub note: Option<String>,
 }
 
 /// A JSON value with every object's keys sorted (the form that is hashed).
@@ -217,6 +272,8 @@ pub struct Needs {
     pub table3: Vec<Input>,
     pub table1: Vec<(String, Input)>,
     pub runtime: bool,
+    /// Train the Table 1 rows under `[table1] seeds` (the base run; a sweep run trains once).
+    pub seeded: bool,
     /// Score these recovery settings on the same samples (a recovery-only sweep), per generator.
     pub recovery_sweep: Vec<RecoveryConfig>,
 }
@@ -361,6 +418,35 @@ impl Planner {
             }
             let ds = hyperdet_data::Dataset::open(&root)
                 .with_context(|| format!("opening dataset {}", root.display()))?;
+            // The splits first: a split this root does not hold would stop the first stage
+            // that reads it, after the ones before it ran.
+            for (key, split) in [("train_split", &d.train_split), ("val_split", &d.val_split)] {
+                let n = ds.split_keyframes(split).map(|k| k.len()).unwrap_or(0);
+                if n == 0 {
+                    let have: Vec<(&str, usize)> = ds
+                        .splits()
+                        .keys()
+                        .map(|s| {
+                            (
+                                s.as_str(),
+                                ds.split_keyframes(s).map(|k| k.len()).unwrap_or(0),
+                            )
+                        })
+                        .filter(|(_, n)| *n > 0)
+                        .collect();
+                    let have: Vec<String> =
+                        have.iter().map(|(s, n)| format!("{s} ({n})")).collect();
+                    bail!(
+                        "dataset {}: dataset.{key} = {split:?} has no keyframes in this root; splits with keyframes here: {} (set [dataset] train_split / val_split, or put a splits.json beside the tables)",
+                        root.display(),
+                        if have.is_empty() {
+                            "none".to_string()
+                        } else {
+                            have.join(", ")
+                        }
+                    );
+                }
+            }
             let id = hyperdet_data::refine::cache::DatasetId::of(&ds)?;
             let key = json!({ "dataset": id });
             Ok(self.add(
@@ -661,95 +747,122 @@ impl Planner {
             }
             rows.generators.push((g, self.stages[gen_stage].dir_name()));
         }
-        // Detectors.
+        // Detectors: one training per (row, seed).
         for (name, input) in &needs.table1 {
-            let mut t = e
-                .file
-                .detector
-                .get(name)
-                .cloned()
-                .with_context(|| format!("[detector.{name}]"))?;
-            let ctx = format!("detector.{name}");
-            forbid(
-                &t,
-                &["name", "out_dir"],
-                &ctx,
-                "one run per input, in its stage directory",
-            )?;
-            let mut data = take_table(&mut t, "data", &ctx)?;
-            forbid(
-                &data,
-                &[
-                    "root",
-                    "train_split",
-                    "val_split",
-                    "input",
-                    "cache",
-                    "enhanced",
-                    "refine",
-                ],
-                &format!("{ctx}.data"),
-                "from [dataset], [refine] and table1.inputs",
-            )?;
-            data.insert("root".into(), path_value(&root));
-            data.insert(
-                "train_split".into(),
-                Value::String(e.file.dataset.train_split.clone()),
-            );
-            data.insert(
-                "val_split".into(),
-                Value::String(e.file.dataset.val_split.clone()),
-            );
-            data.insert("refine".into(), to_toml(&e.file.refine)?);
-            let (kind, source) = match input {
-                Input::SingleSweep => ("single_sweep", None),
-                Input::Refined => {
-                    let r = refine.context("refine stage")?;
-                    data.insert(
-                        "cache".into(),
-                        path_value(&self.stages[r].dir.join("cache")),
-                    );
-                    ("refined", Some(r))
-                }
-                g => {
-                    let en = b.enhance[g];
-                    data.insert(
-                        "enhanced".into(),
-                        path_value(&self.stages[en].dir.join("cache")),
-                    );
-                    ("hyper", Some(en))
-                }
+            let seeds = if needs.seeded {
+                e.file.table1.row_seeds(name, *input)
+            } else {
+                vec![None]
             };
-            data.insert("input".into(), Value::String(kind.into()));
-            t.insert("data".into(), Value::Table(data));
-            t.insert("name".into(), Value::String("model".into()));
-            t.insert("out_dir".into(), Value::String(".".into()));
-            let cfg = ExperimentConfig::from_toml(
-                &toml::to_string(&t)?,
-                &format!("[{ctx}] ({})", input.name()),
-            )?;
-            let mut cj = cfg.key_json()?;
-            strip(&mut cj, "", &["name", "out_dir"]);
-            strip(&mut cj, "data", &["root", "cache", "enhanced"]);
-            let key = json!({
-                "dataset": self.stages[ds].hash,
-                "source": source.map(|s| self.stages[s].hash.clone()),
-                "config": cj,
-            });
-            let mut deps = vec![ds];
-            deps.extend(source);
-            let i = self.add(
-                "train-det",
-                format!("train-det {name} / {}", input.name()),
-                key,
-                deps,
-                root.clone(),
-                Job::TrainDet { config: t },
-            );
-            self.place(i);
-            b.det.insert((name.clone(), *input), i);
-            rows.table1
-                .push((name.clone(), *input, self.stages[i].dir_name()));
+            let mut row = Table1Row {
+                detector: name.clone(),
+                input: *input,
+                stages: Vec::new(),
+                seeds: seeds.clone(),
+            };
+            for seed in seeds {
+                let mut t = e
+                    .file
+                    .detector
+                    .get(name)
+                    .cloned()
+                    .with_context(|| format!("[detector.{name}]"))?;
+                let ctx = format!("detector.{name}");
+                forbid(
+                    &t,
+                    &["name", "out_dir"],
+                    &ctx,
+                    "one run per input, in its stage directory",
+                )?;
+                let mut data = take_table(&mut t, "data", &ctx)?;
+                forbid(
+                    &data,
+                    &[
+                        "root",
+                        "train_split",
+                        "val_split",
+                        "input",
+                        "cache",
+                        "enhanced",
+                        "refine",
+                    ],
+                    &format!("{ctx}.data"),
+                    "from [dataset], [refine] and table1.inputs",
+                )?;
+                data.insert("root".into(), path_value(&root));
+                data.insert(
+                    "train_split".into(),
+                    Value::String(e.file.dataset.train_split.clone()),
+                );
+                data.insert(
+                    "val_split".into(),
+                    Value::String(e.file.dataset.val_split.clone()),
+                );
+                data.insert("refine".into(), to_toml(&e.file.refine)?);
+                let (kind, source) = match input {
+                    Input::SingleSweep => ("single_sweep", None),
+                    Input::Refined => {
+                        let r = refine.context("refine stage")?;
+                        data.insert(
+                            "cache".into(),
+                            path_value(&self.stages[r].dir.join("cache")),
+                        );
+                        ("refined", Some(r))
+                    }
+                    g => {
+                        let en = b.enhance[g];
+                        data.insert(
+                            "enhanced".into(),
+                            path_value(&self.stages[en].dir.join("cache")),
+                        );
+                        ("hyper", Some(en))
+                    }
+                };
+                data.insert("input".into(), Value::String(kind.into()));
+                t.insert("data".into(), Value::Table(data));
+                if let Some(seed) = seed {
+                    let train = t
+                        .entry("train")
+                        .or_insert_with(|| Value::Table(Table::new()))
+                        .as_table_mut()
+                        .with_context(|| format!("{ctx}.train is not a table"))?;
+                    train.insert("seed".into(), Value::Integer(seed as i64));
+                }
+                t.insert("name".into(), Value::String("model".into()));
+                t.insert("out_dir".into(), Value::String(".".into()));
+                let cfg = ExperimentConfig::from_toml(
+                    &toml::to_string(&t)?,
+                    &format!("[{ctx}] ({})", input.name()),
+                )?;
+                let mut cj = cfg.key_json()?;
+                strip(&mut cj, "", &["name", "out_dir"]);
+                strip(&mut cj, "data", &["root", "cache", "enhanced"]);
+                let key = json!({
+                    "dataset": self.stages[ds].hash,
+                    "source": source.map(|s| self.stages[s].hash.clone()),
+                    "config": cj,
+                });
+                let mut deps = vec![ds];
+                deps.extend(source);
+                let label = match seed {
+                    Some(s) if row.seeds.len() > 1 => {
+                        format!("train-det {name} / {} seed {s}", input.name())
+                    }
+                    _ => format!("train-det {name} / {}", input.name()),
+                };
+                let i = self.add(
+                    "train-det",
+                    label,
+                    key,
+                    deps,
+                    root.clone(),
+                    Job::TrainDet { config: t },
+                );
+                self.place(i);
+                b.det.entry((name.clone(), *input)).or_insert(i);
+                row.stages.push(self.stages[i].dir_name());
+            }
+            rows.table1.push(row);
         }
         if needs.runtime
             && let Some(r) = &e.file.runtime
@@ -761,6 +874,7 @@ impl Planner {
                 "generator": self.stages[en].hash,
                 "split": e.file.dataset.val_split,
                 "max_frames": r.max_frames,
+                "period_ms": r.period_ms,
             });
             let (ddir, edir) = (self.stages[det].dir.clone(), self.stages[en].dir.clone());
             let i = self.add(
@@ -775,6 +889,7 @@ impl Planner {
                     generator: edir.join("config.toml"),
                     split: e.file.dataset.val_split.clone(),
                     max_frames: r.max_frames,
+                    period_ms: r.period_ms,
                 },
             );
             rows.runtime = Some(self.stages[i].dir_name());
@@ -808,6 +923,7 @@ impl Planner {
             table3: f.table3.generators.clone(),
             table1,
             runtime: f.runtime.is_some(),
+            seeded: true,
             recovery_sweep: Vec::new(),
         };
         let (built, base) = self.build(e, &base_needs)?;
@@ -850,6 +966,7 @@ impl Planner {
             base,
             sweeps,
             render,
+            note: f.note.clone(),
         })
     }
 

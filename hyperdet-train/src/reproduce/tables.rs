@@ -17,7 +17,7 @@ fn stage_result(work: &Path, stage: &str) -> Result<Option<Json>> {
     read_result(&dir).map(Some)
 }
 use super::experiment::{Input, SweepTable};
-use super::plan::{PlanRecord, Rows};
+use super::plan::{PlanRecord, Rows, Table1Row};
 use anyhow::{Context, Result};
 use hyperdet_data::atomic::write_atomic;
 use serde_json::{Value as Json, json};
@@ -193,12 +193,159 @@ fn paper_table1(score: &str, arch: &str, input: Input) -> Option<(f64, f64)> {
     Some(rows[r][col])
 }
 
-/// Table 1: detector x input.
+/// A Table 1 row's finished runs: mAP and score per seed.
+struct RowRuns {
+    map: Vec<f64>,
+    score: Vec<f64>,
+    score_name: String,
+    arch: String,
+}
+
+/// The runs of a row, `None` while any of its stages has not finished.
+fn row_runs(work: &Path, row: &Table1Row) -> Result<Option<RowRuns>> {
+    let mut runs = RowRuns {
+        map: Vec::new(),
+        score: Vec::new(),
+        score_name: "NDS".into(),
+        arch: String::new(),
+    };
+    for stage in &row.stages {
+        let Some(r) = stage_result(work, stage)? else {
+            return Ok(None);
+        };
+        runs.map.push(f(&r, "mean_ap").unwrap_or(f64::NAN));
+        runs.score.push(f(&r, "score").unwrap_or(f64::NAN));
+        if let Some(n) = get(&r, "score_name").and_then(Json::as_str) {
+            runs.score_name = n.to_string();
+        }
+        if let Some(a) = get(&r, "arch").and_then(Json::as_str) {
+            runs.arch = a.to_string();
+        }
+    }
+    Ok(Some(runs))
+}
+
+/// The mean and the sample standard deviation (n - 1; NaN for one value).
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    if v.len() < 2 {
+        return (mean, f64::NAN);
+    }
+    let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0);
+    (mean, var.sqrt())
+}
+
+/// How a row's runs compare with its reference row's, beyond the seeds' spread: higher only
+/// when every seed of the row beats every seed of the reference (their ranges do not overlap).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Separation {
+    /// One of the two rows has a single run: the spread is unknown.
+    Unknown,
+    Higher,
+    Lower,
+    Within,
+}
+
+pub fn separation(row: &[f64], reference: &[f64]) -> Separation {
+    if row.len() < 2 || reference.len() < 2 {
+        return Separation::Unknown;
+    }
+    let (lo, hi) = row
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
+            (l.min(x), h.max(x))
+        });
+    let (rlo, rhi) = reference
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
+            (l.min(x), h.max(x))
+        });
+    if lo > rhi {
+        Separation::Higher
+    } else if hi < rlo {
+        Separation::Lower
+    } else {
+        Separation::Within
+    }
+}
+
+impl Separation {
+    fn words(self) -> &'static str {
+        match self {
+            Separation::Unknown => "one seed, spread unknown",
+            Separation::Higher => "higher beyond the seed spread",
+            Separation::Lower => "lower beyond the seed spread",
+            Separation::Within => "within the seed spread",
+        }
+    }
+}
+
+/// The row a Table 1 row is read against: refined against single sweep, generated inputs
+/// against refined (the paper's orderings).
+pub fn reference_input(input: Input) -> Option<Input> {
+    match input {
+        Input::SingleSweep => None,
+        Input::Refined => Some(Input::SingleSweep),
+        Input::Edm | Input::Flow | Input::Student => Some(Input::Refined),
+    }
+}
+
+/// What a row's numbers can and cannot show, in words: against its reference row, and why a
+/// zero is a zero.
+fn row_note(runs: &RowRuns, reference: Option<(Input, &RowRuns)>) -> String {
+    let mut parts = Vec::new();
+    if let Some((ri, r)) = reference {
+        let (m, s) = (
+            separation(&runs.map, &r.map),
+            separation(&runs.score, &r.score),
+        );
+        if m == Separation::Unknown && s == Separation::Unknown {
+            parts.push(format!("vs {}: {}", ri.heading(), m.words()));
+        } else {
+            parts.push(format!(
+                "vs {}: mAP {}, {} {}",
+                ri.heading(),
+                m.words(),
+                runs.score_name,
+                s.words()
+            ));
+        }
+    }
+    if runs.map.iter().all(|&v| v == 0.0) {
+        parts.push(
+            "mAP 0: no class keeps precision above the devkit's 10 % floor beyond 10 % recall"
+                .into(),
+        );
+        if runs.score.iter().all(|&v| v == 0.0) {
+            parts.push(format!(
+                "{} 0: and every true-positive error term is at its cap of 1",
+                runs.score_name
+            ));
+        }
+    }
+    parts.join("; ")
+}
+
+/// The finished reference row of `row` in the same table (same detector).
+fn reference_of<'a>(
+    rows: &[Table1Row],
+    runs: &'a [Option<RowRuns>],
+    row: &Table1Row,
+) -> Option<(Input, &'a RowRuns)> {
+    let ri = reference_input(row.input)?;
+    rows.iter()
+        .zip(runs)
+        .find(|(o, _)| o.detector == row.detector && o.input == ri)
+        .and_then(|(_, o)| o.as_ref().map(|o| (ri, o)))
+}
+
+/// Table 1: detector x input, each row the mean +- std over its seeds.
 fn table1(
     work: &Path,
     name: &str,
     title: &str,
-    rows: &[(String, Input, String)],
+    rows: &[Table1Row],
     prefix: &[(String, String)],
 ) -> Result<Table> {
     let mut t = Table {
@@ -211,9 +358,13 @@ fn table1(
                 [
                     "detector",
                     "input",
+                    "seeds",
                     "mAP",
+                    "mAP std",
                     "score",
+                    "score std",
                     "score name",
+                    "what the row shows",
                     "paper mAP",
                     "paper score",
                 ]
@@ -223,37 +374,71 @@ fn table1(
         rows: Vec::new(),
         timing: false,
     };
-    for (det, input, stage) in rows {
-        let Some(r) = stage_result(work, stage)? else {
-            let mut row: Vec<Cell> = prefix.iter().map(|p| text(p.1.clone())).collect();
-            row.extend([text(det.clone()), text(input.heading())]);
-            row.extend([text(PENDING), text(PENDING), text("")]);
-            row.extend([num(None, 4), num(None, 4)]);
-            t.rows.push(row);
+    let runs: Vec<Option<RowRuns>> = rows
+        .iter()
+        .map(|r| row_runs(work, r))
+        .collect::<Result<_>>()?;
+    for (row, r) in rows.iter().zip(&runs) {
+        let mut cells: Vec<Cell> = prefix.iter().map(|p| text(p.1.clone())).collect();
+        cells.extend([
+            text(row.detector.clone()),
+            text(row.input.heading()),
+            Cell::Num(row.stages.len() as f64, 0),
+        ]);
+        let Some(r) = r else {
+            cells.extend([text(PENDING), text(""), text(PENDING), text(""), text("")]);
+            cells.extend([text(""), num(None, 4), num(None, 4)]);
+            t.rows.push(cells);
             continue;
         };
-        let score_name = get(&r, "score_name")
-            .and_then(Json::as_str)
-            .unwrap_or("NDS")
-            .to_string();
-        let arch = get(&r, "arch")
-            .and_then(Json::as_str)
-            .unwrap_or("")
-            .to_string();
-        let paper = paper_table1(&score_name, &arch, *input);
-        let mut row: Vec<Cell> = prefix.iter().map(|p| text(p.1.clone())).collect();
-        row.extend([
-            text(det.clone()),
-            text(input.heading()),
-            num(f(&r, "mean_ap"), 4),
-            num(f(&r, "score"), 4),
-            text(score_name),
+        let reference = reference_of(rows, &runs, row);
+        let paper = paper_table1(&r.score_name, &r.arch, row.input);
+        let (m, ms) = mean_std(&r.map);
+        let (sc, ss) = mean_std(&r.score);
+        cells.extend([
+            Cell::Num(m, 4),
+            Cell::Num(ms, 4),
+            Cell::Num(sc, 4),
+            Cell::Num(ss, 4),
+            text(r.score_name.clone()),
+            text(row_note(r, reference)),
             num(paper.map(|p| p.0), 4),
             num(paper.map(|p| p.1), 4),
         ]);
-        t.rows.push(row);
+        t.rows.push(cells);
     }
     Ok(t)
+}
+
+/// How many Table 1 rows with a reference row separate from it beyond the seed spread (in mAP
+/// or in the score), how many do not, and how many have one seed: `(separated, within,
+/// unknown)`; `None` while a row is pending.
+pub fn table1_separations(
+    work: &Path,
+    rows: &[Table1Row],
+) -> Result<Option<(usize, usize, usize)>> {
+    let runs: Vec<Option<RowRuns>> = rows
+        .iter()
+        .map(|r| row_runs(work, r))
+        .collect::<Result<_>>()?;
+    let mut counts = (0, 0, 0);
+    for (row, r) in rows.iter().zip(&runs) {
+        let Some(r) = r else { return Ok(None) };
+        let Some((_, o)) = reference_of(rows, &runs, row) else {
+            continue;
+        };
+        let (m, s) = (separation(&r.map, &o.map), separation(&r.score, &o.score));
+        if m == Separation::Unknown {
+            counts.2 += 1;
+        } else if matches!(m, Separation::Higher | Separation::Lower)
+            || matches!(s, Separation::Higher | Separation::Lower)
+        {
+            counts.0 += 1;
+        } else {
+            counts.1 += 1;
+        }
+    }
+    Ok(Some(counts))
 }
 
 const PAPER_TABLE2: [(&str, &str, f64, f64); 4] = [
@@ -465,12 +650,34 @@ fn runtime(work: &Path, rows: &Rows) -> Result<Option<Table>> {
     if let Some(stage) = &rows.runtime
         && let Some(r) = stage_result(work, stage)?
     {
+        if let Some(cpu) = get(&r, "cpu").and_then(Json::as_str) {
+            let threads = f(&r, "threads").unwrap_or(f64::NAN);
+            t.title = format!(
+                "Runtime per keyframe ({cpu}, {threads} threads; the paper's figures are an RTX 4090's)"
+            );
+        }
         let paper = |s: &str| match s {
             "generator" => Some(69.0),
             "detector" => Some(43.0),
             _ => None,
         };
-        if let Some(Json::Array(stages)) = get(&r, "report.stages") {
+        // The paced run (release to boxes at the sensor's period) is the latency a deployed
+        // pipeline sees; records written before it existed have only the queued run.
+        let paced = get(&r, "paced").filter(|p| !p.is_null());
+        let latency = paced.unwrap_or(&r["report"]);
+        if let Some(p) = paced {
+            t.rows.push(vec![
+                text(format!(
+                    "infer: latency per keyframe, released every {} ms (release to boxes)",
+                    f(p, "period_ms").unwrap_or(f64::NAN)
+                )),
+                num(f(p, "end_to_end_median_ms"), 1),
+                num(f(p, "end_to_end_p95_ms"), 1),
+                num(None, 0),
+                Cell::Num(154.0, 0),
+            ]);
+        }
+        if let Some(Json::Array(stages)) = get(latency, "stages") {
             for s in stages {
                 let name = s.get("stage").and_then(Json::as_str).unwrap_or("?");
                 t.rows.push(vec![
@@ -484,17 +691,24 @@ fn runtime(work: &Path, rows: &Rows) -> Result<Option<Table>> {
         }
         t.rows.push(vec![
             text("infer: sum of stage medians"),
-            num(f(&r, "report.sum_of_stages_ms"), 1),
+            num(f(latency, "sum_of_stages_ms"), 1),
             num(None, 1),
             num(None, 0),
             Cell::Num(154.0, 0),
         ]);
         t.rows.push(vec![
-            text("infer: end to end (stages overlapped)"),
+            text("infer: end to end, all keyframes released at once (throughput-bound, queued)"),
             num(f(&r, "report.end_to_end_median_ms"), 1),
             num(f(&r, "report.end_to_end_p95_ms"), 1),
             num(None, 0),
-            Cell::Num(154.0, 0),
+            num(None, 0),
+        ]);
+        t.rows.push(vec![
+            text("infer: wall time per keyframe (1 / throughput)"),
+            num(f(&r, "report.wall_ms_per_keyframe"), 1),
+            num(None, 1),
+            num(None, 0),
+            num(None, 0),
         ]);
     }
     Ok((!t.rows.is_empty()).then_some(t))
@@ -628,6 +842,39 @@ pub fn build_all(work: &Path, plan: &PlanRecord) -> Result<Vec<Table>> {
 
 /// Writes every table as `<dir>/<name>.{md,csv,json}` and all of them as `<dir>/tables.md`;
 /// the Markdown of all.
+/// What the run's tables can show, in plain sentences: how many Table 1 rows differ from
+/// their reference row beyond the seed spread, then the experiment file's `note`. Empty when
+/// there is nothing to say.
+pub fn verdict(work: &Path, plan: &PlanRecord) -> Result<String> {
+    let mut out = Vec::new();
+    if let Some((sep, within, unknown)) = table1_separations(work, &plan.base.table1)? {
+        let n = sep + within + unknown;
+        if n > 0 {
+            out.push(format!(
+                "Table 1: of the {n} rows read against a reference row (refined against single \
+                 sweep, generated inputs against refined), {sep} differ from it beyond the seed \
+                 spread, {within} do not, and {unknown} have a single seed on one side, so \
+                 their spread is unknown."
+            ));
+        }
+    }
+    if let Some(n) = &plan.note {
+        out.push(n.trim().to_string());
+    }
+    Ok(out.join("\n"))
+}
+
+/// Writes every table as `<dir>/<name>.{md,csv,json}` and all of them, then `verdict`, as
+/// `<dir>/tables.md`; the Markdown of all.
+pub fn write_all_with(dir: &Path, tables: &[Table], verdict: &str) -> Result<String> {
+    let mut all = write_all(dir, tables)?;
+    if !verdict.is_empty() {
+        all += &format!("### What these tables show\n\n{verdict}\n");
+        write_atomic(&dir.join("tables.md"), all.as_bytes())?;
+    }
+    Ok(all)
+}
+
 pub fn write_all(dir: &Path, tables: &[Table]) -> Result<String> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut all = String::new();

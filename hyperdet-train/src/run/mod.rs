@@ -10,13 +10,15 @@
 //! - [`checkpoint`]: named tensor groups (models, EMA copies, optimiser moments), the config
 //!   and the run position in one container file, written atomically, resumed with checks;
 //! - [`scalars`]: training scalars to tensorboard and to a JSON-lines file;
-//! - [`progress`]: the one progress bar of the CLI.
+//! - [`progress`]: the one progress bar of the CLI;
+//! - [`machine`]: the CPU a figure was measured on.
 //!
 //! User documentation: `docs/training.md`.
 
 pub mod checkpoint;
 pub mod cputime;
 pub mod ema;
+pub mod machine;
 pub mod malloc;
 pub mod optim;
 pub mod progress;
