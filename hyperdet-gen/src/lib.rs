@@ -8,7 +8,8 @@
 //! Modules, in the order data flows:
 //! - [`views`]: a cloud -> three binary occupancy views (BEV x-y, front y-z, side x-z), batches;
 //! - [`unet`]: the conditional ADM-style UNet `F(x, noise label; condition, view)`;
-//! - [`dense`], [`norm`]: its convolutions and group norms as host passes on the CPU;
+//!   its convolutions and group norms run as host passes on the CPU (`hyperdet_kernels::conv2d`,
+//!   `hyperdet_kernels::group_norm`);
 //! - [`noise`]: seeded Gaussian draws from a caller-owned RNG;
 //! - [`edm`]: EDM preconditioning, loss weighting, Karras schedule, Heun sampler (Karras et al. 2022);
 //! - [`flow`]: flow matching on the straight path, Euler sampler (Lipman et al. 2023);
@@ -21,12 +22,10 @@
 //! holds burn's dense kernels against candle-core.
 
 pub mod consistency;
-pub mod dense;
 pub mod edm;
 pub mod flops;
 pub mod flow;
 pub mod noise;
-pub mod norm;
 pub mod quality;
 pub mod recovery;
 pub mod unet;

@@ -27,8 +27,8 @@ use burn::nn::{
 };
 use burn::tensor::{DType, Device, Int, Tensor, TensorData, activation};
 
-use crate::dense::conv2d;
-use crate::norm::group_norm_act;
+use hyperdet_kernels::conv2d::conv2d;
+use hyperdet_kernels::group_norm::group_norm_act;
 
 /// Number of views: 0 = BEV (x, y), 1 = front (y, z), 2 = side (x, z).
 pub const VIEWS: usize = 3;

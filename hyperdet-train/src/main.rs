@@ -78,8 +78,8 @@ enum BenchCommand {
 }
 
 fn main() -> std::process::ExitCode {
-    // Before any thread or large buffer: glibc keeps large blocks for reuse (run::malloc).
-    hyperdet_train::run::malloc::configure();
+    // Before any thread or large buffer: glibc keeps large blocks for reuse.
+    hyperdet_kernels::malloc::configure();
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -50,7 +50,10 @@ impl DenseCbr {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        activation::relu(self.bn.forward(hyperdet_gen::dense::conv2d(&self.conv, x)))
+        activation::relu(
+            self.bn
+                .forward(hyperdet_kernels::conv2d::conv2d(&self.conv, x)),
+        )
     }
 }
 
@@ -99,13 +102,13 @@ fn heads_forward(heads: &[DenseGroupHead], x: Tensor<4>) -> Vec<HeadOutput> {
     let hidden: Vec<&Conv2d> = outs.iter().map(|o| &o.hidden.conv).collect();
     let hidden_rows: usize = hidden.iter().map(|c| c.weight.dims()[0]).sum();
     let (hw, hb, geo) = concatenated(&hidden);
-    let y = hyperdet_gen::dense::conv2d_groups(x, hw, hb, geo.0, geo.1, &[hidden_rows]);
+    let y = hyperdet_kernels::conv2d::conv2d_groups(x, hw, hb, geo.0, geo.1, &[hidden_rows]);
     let bns: Vec<&BatchNorm> = outs.iter().map(|o| &o.hidden.bn).collect();
     let y = activation::relu(batch_norm_concatenated(&bns, y));
     let last: Vec<&Conv2d> = outs.iter().map(|o| &o.out).collect();
     let couts: Vec<usize> = last.iter().map(|c| c.weight.dims()[0]).collect();
     let (ow, ob, geo) = concatenated(&last);
-    let y = hyperdet_gen::dense::conv2d_groups(y, ow, ob, geo.0, geo.1, &couts);
+    let y = hyperdet_kernels::conv2d::conv2d_groups(y, ow, ob, geo.0, geo.1, &couts);
     let total: usize = couts.iter().sum();
     let rows = y.permute([0, 2, 3, 1]).reshape([bsz * h * w, total]);
     let mut at = 0;
@@ -309,7 +312,7 @@ impl CenterPoint {
     /// `x` and one product with `c x outputs` rows instead of `outputs` products with `c`), their
     /// batch norms as one over the concatenated channels (each layer's running statistics
     /// updated from its own channels), and each head's output convolution reads its own slice
-    /// of that as one grouped convolution ([`hyperdet_gen::dense::conv2d_groups`]). The same
+    /// of that as one grouped convolution ([`hyperdet_kernels::conv2d::conv2d_groups`]). The same
     /// function as every head through its own layers (a test holds the two together, outputs
     /// and gradients); the parameters and checkpoints are the same.
     fn heads_forward(&self, x: Tensor<4>) -> Vec<HeadOutput> {

@@ -91,7 +91,7 @@ pub(crate) fn forward(
     x: &Tensor<2>,
 ) -> Option<Vec<(Tensor<2>, Tensor<2>)>> {
     let [n, c] = x.dims();
-    if crate::sparse::fused::disabled() || x.dtype() != DType::F32 || n == 0 || c == 0 {
+    if hyperdet_kernels::isa::disabled() || x.dtype() != DType::F32 || n == 0 || c == 0 {
         return None;
     }
     let prim = x.clone().try_into_primitive::<Flex>().ok()?;
@@ -104,7 +104,7 @@ pub(crate) fn forward(
                 .collect::<Option<Vec<_>>>()
         })
         .collect::<Option<_>>()?;
-    let xs = hyperdet_gen::dense::host_f32(&prim);
+    let xs = hyperdet_kernels::autodiff::host_f32(&prim);
     let flat: Vec<&Chain> = chains.iter().flatten().collect();
     // Per block of rows: each chain's outputs, `[rows, outs]`.
     let blocks: Vec<Vec<Vec<f32>>> = xs
@@ -114,7 +114,7 @@ pub(crate) fn forward(
             let mut h = vec![0.0f32; m * c];
             flat.iter()
                 .map(|ch| {
-                    hyperdet_gen::dense::gemm_into(
+                    hyperdet_kernels::matmul::gemm_into(
                         &mut h,
                         xb,
                         false,

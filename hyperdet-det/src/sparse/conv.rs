@@ -381,8 +381,8 @@ fn per_offset_host<const S: usize>(
         return per_offset(x, weight, rules);
     };
     let out = super::host::per_offset(
-        &super::grad::host_f32(&xp),
-        &super::grad::host_f32(&wp),
+        &hyperdet_kernels::autodiff::host_f32(&xp),
+        &hyperdet_kernels::autodiff::host_f32(&wp),
         [n_in, cin, cout],
         rules.out_len(),
         rules.geometry().identity_offset(),

@@ -6,7 +6,8 @@
 //! scatter pass). The weight gradient of an offset, `dW += src[from]^T grad[to]`, is fused the
 //! same way ([`weight_grad_pairs`]).
 //!
-//! Two instruction sets have kernels, picked at run time ([`isa`]): AVX-512F (tiles of `R`
+//! Two instruction sets have kernels, picked at run time by the one dispatch of the host
+//! kernels ([`hyperdet_kernels::isa`]): AVX-512F (tiles of `R`
 //! pairs x `16 V` columns in up to 24 of the 32 registers; the `gemm` crate's own AVX-512
 //! kernels need nightly Rust, so on stable it multiplies with AVX2) and AVX2 + FMA (tiles of 6
 //! pairs x 16 columns in 12 of the 16 registers, the output taken in panels of 16 columns),
@@ -17,65 +18,7 @@
 //! [`supported`] false, and the caller gathers, multiplies with `gemm` and scatters.
 //! `HYPERDET_FUSED=avx2` picks the AVX2 kernels on a CPU that has AVX-512 (measurements).
 
-/// An instruction set with kernels here.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Isa {
-    /// AVX-512F.
-    Avx512,
-    /// AVX2 and FMA.
-    Avx2,
-}
-
-/// Whether this CPU runs `isa` (std caches the detection).
-fn has(isa: Isa) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        match isa {
-            Isa::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
-            Isa::Avx2 => {
-                std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-            }
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = isa;
-        false
-    }
-}
-
-/// The instruction sets this CPU runs, best first.
-fn available() -> Vec<Isa> {
-    [Isa::Avx512, Isa::Avx2]
-        .into_iter()
-        .filter(|&i| has(i))
-        .collect()
-}
-
-/// Whether `HYPERDET_NO_FUSED` is set: the fused kernels and the other host passes that
-/// replace a chain of tensor operations (VoxelNeXt's inference heads) are off; the switch
-/// the generator's host passes read ([`hyperdet_gen::norm::disabled`]).
-pub(crate) fn disabled() -> bool {
-    hyperdet_gen::norm::disabled()
-}
-
-/// The kernels this process runs: the best instruction set of the CPU, AVX2 where
-/// `HYPERDET_FUSED=avx2` asks for it (and the CPU has it), none where `HYPERDET_NO_FUSED` is
-/// set; detected once.
-pub(crate) fn isa() -> Option<Isa> {
-    static ON: std::sync::OnceLock<Option<Isa>> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| {
-        if disabled() {
-            return None;
-        }
-        let have = available();
-        if std::env::var("HYPERDET_FUSED").is_ok_and(|v| v == "avx2") && have.contains(&Isa::Avx2) {
-            return Some(Isa::Avx2);
-        }
-        have.first().copied()
-    })
-}
+use hyperdet_kernels::isa::{Isa, has, isa};
 
 /// Whether [`add_pairs`] runs for an output of `c_dst` columns on this CPU.
 pub(crate) fn supported(c_dst: usize) -> bool {
@@ -639,6 +582,7 @@ pub(crate) fn transposed_blocks(w: &[f32], [kvol, cin, cout]: [usize; 3]) -> Vec
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hyperdet_kernels::isa::available;
 
     fn values(n: usize, seed: usize) -> Vec<f32> {
         (0..n)

@@ -10,23 +10,18 @@
 //! (ALGORITHMS.md section 7): `dX = dOut W_c^T + sum_k scatter_k'(gather_k'(dOut) W_k^T)`,
 //! `dW_c = X^T dOut`, `dW_k = gather_k(X)^T gather_k'(dOut)`.
 //!
-//! burn 0.22 exposes this through its backend-extension API: `Tensor::try_into_primitive` gives
-//! the `Autodiff<Flex, C>` primitive of a tracked tensor, `Backward::prepare` /
-//! `OpsKind::{Tracked, UnTracked}` record the step, and `Gradients::{consume, register}` move
-//! the gradients in the backward. Tensors on another backend (or not `f32`) take the tensor
-//! path ([`super::conv`]).
+//! Recorded through the host kernels' autodiff glue ([`hyperdet_kernels::autodiff::record`]);
+//! tensors on another backend (or not `f32`) take the tensor path ([`super::conv`]).
 
 use std::sync::Arc;
 
+use burn::backend::Flex;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::{
-    BalancedCheckpointing, CheckpointStrategy, NoCheckpointing,
-};
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, Ops};
 use burn::backend::flex::FlexTensor;
-use burn::backend::{Autodiff, DispatchKindConversion, DispatchTensor, Flex};
-use burn::tensor::{DType, Tensor, TensorData};
+use burn::tensor::{DType, Tensor};
+use hyperdet_kernels::autodiff::{flex, host_f32, record};
 
 use super::rules::RuleBook;
 
@@ -40,9 +35,28 @@ pub(crate) fn per_offset<const S: usize>(
     if x.dtype() != DType::F32 || weight.dtype() != DType::F32 {
         return None;
     }
-    // The device's checkpointing strategy fixes the autodiff backend's type parameter.
-    record::<NoCheckpointing, S>(x, weight, rules)
-        .or_else(|| record::<BalancedCheckpointing, S>(x, weight, rules))
+    let (out, ()) = record(SparseConvBackward::<S>, [x, weight], |[xp, wp]| {
+        let (d, _) = dims(&xp, &wp);
+        let out = {
+            let xs = host_f32(&xp);
+            let ws = host_f32(&wp);
+            super::host::per_offset(
+                &xs,
+                &ws,
+                d,
+                rules.out_len(),
+                rules.geometry().identity_offset(),
+                rules.host_offset_pairs(),
+            )
+        };
+        let state = ConvState {
+            x: xp,
+            weight: wp,
+            rules: Arc::clone(rules),
+        };
+        (flex(out, [rules.out_len(), d[2]]), state, ())
+    })?;
+    Some(out)
 }
 
 /// The backward step's state: the forward operands (shared buffers, not copies) and the rules.
@@ -65,16 +79,6 @@ impl<const S: usize> std::fmt::Debug for ConvState<S> {
 
 #[derive(Debug)]
 struct SparseConvBackward<const S: usize>;
-
-pub(crate) use hyperdet_gen::dense::host_f32;
-
-fn flex(v: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(v, shape))
-}
-
-fn flex3(v: Vec<f32>, shape: [usize; 3]) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(v, shape))
-}
 
 /// `[n_in, cin, cout]` and the kernel volume of a layer from its operands.
 fn dims(x: &FlexTensor, weight: &FlexTensor) -> ([usize; 3], usize) {
@@ -115,57 +119,9 @@ impl<const S: usize> Backward<Flex, 2> for SparseConvBackward<S> {
             grads.register::<Flex>(node.id, flex(dx, [d[0], d[1]]));
         }
         if let (Some(node), Some(dw)) = (node_w, dw) {
-            grads.register::<Flex>(node.id, flex3(dw, [k, d[1], d[2]]));
+            grads.register::<Flex>(node.id, flex(dw, [k, d[1], d[2]]));
         }
     }
-}
-
-fn record<C, const S: usize>(
-    x: &Tensor<2>,
-    weight: &Tensor<3>,
-    rules: &Arc<RuleBook<S>>,
-) -> Option<Tensor<2>>
-where
-    C: CheckpointStrategy,
-    DispatchTensor: DispatchKindConversion<Autodiff<Flex, C>>,
-{
-    let xa = x.clone().try_into_primitive::<Autodiff<Flex, C>>().ok()?;
-    let wa = weight
-        .clone()
-        .try_into_primitive::<Autodiff<Flex, C>>()
-        .ok()?;
-    let xp = xa.primitive().clone();
-    let wp = wa.primitive().clone();
-    let (d, _) = dims(&xp, &wp);
-    let out = {
-        let xs = host_f32(&xp);
-        let ws = host_f32(&wp);
-        super::host::per_offset(
-            &xs,
-            &ws,
-            d,
-            rules.out_len(),
-            rules.geometry().identity_offset(),
-            rules.host_offset_pairs(),
-        )
-    };
-    let out = flex(out, [rules.out_len(), d[2]]);
-    let out = match SparseConvBackward::<S>
-        .prepare::<C>([xa.node(), wa.node()])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish(
-            ConvState {
-                x: xp,
-                weight: wp,
-                rules: Arc::clone(rules),
-            },
-            out,
-        ),
-        OpsKind::UnTracked(prep) => prep.finish(out),
-    };
-    Some(Tensor::from_primitive::<Autodiff<Flex, C>>(out))
 }
 
 #[cfg(test)]
@@ -173,7 +129,7 @@ mod tests {
     use super::*;
     use crate::sparse::geometry::{ConvGeometry, ConvKind};
     use crate::sparse::sites::Sites;
-    use burn::tensor::Device;
+    use burn::tensor::{Device, TensorData};
 
     /// On the CPU autodiff device the layer is recorded as the host operation (not the tensor
     /// fallback), and its gradients reach both operands: for a 1 x 1 kernel with `W = 2 I`,

@@ -16,7 +16,7 @@
 //! gather, `gemm` and scatter-add, and the weight gradient of each offset as one fused
 //! kernel over its pairs (no gathered copies).
 
-use hyperdet_gen::dense::gemm_into;
+use hyperdet_kernels::matmul::gemm_into;
 
 use super::fused;
 use super::rules::HostRule;

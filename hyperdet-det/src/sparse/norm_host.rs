@@ -17,18 +17,15 @@
 //! Sums run over fixed row blocks in `f64`, each block's partial in order, so the result does
 //! not depend on the thread count.
 
+use burn::backend::Flex;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::{
-    BalancedCheckpointing, CheckpointStrategy, NoCheckpointing,
-};
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, Ops};
 use burn::backend::flex::FlexTensor;
-use burn::backend::{Autodiff, DispatchKindConversion, DispatchTensor, Flex};
-use burn::tensor::{DType, Tensor, TensorData};
+use burn::tensor::{DType, Tensor};
+use hyperdet_kernels::autodiff::{flex, host_f32, record};
+use hyperdet_kernels::multiversion;
 use rayon::prelude::*;
-
-use super::grad::host_f32;
 
 /// Rows per block of the reductions (fixed: the order of the sums never depends on threads).
 const BLOCK: usize = 2048;
@@ -58,41 +55,8 @@ fn row_sums(
     total
 }
 
-/// Defines `$name` as the loop `$body` compiled three times, for AVX-512F, for AVX2 and for
-/// the baseline, picked at run time ([`super::fused::isa`]); the loops are the same source, so both give
-/// the same bits (no fused multiply-adds are introduced: Rust does not contract `a * b + c`).
-macro_rules! multiversion {
-    ($(#[$m:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
-        $(#[$m])*
-        #[allow(clippy::too_many_arguments)]
-        fn $name($($arg: $ty),*) {
-            #[inline(always)]
-            #[allow(clippy::too_many_arguments)]
-            fn imp($($arg: $ty),*) $body
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx512f")]
-            #[allow(clippy::too_many_arguments)]
-            fn wide($($arg: $ty),*) {
-                imp($($arg),*)
-            }
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2")]
-            #[allow(clippy::too_many_arguments)]
-            fn avx2($($arg: $ty),*) {
-                imp($($arg),*)
-            }
-            #[cfg(target_arch = "x86_64")]
-            match super::fused::isa() {
-                // SAFETY: AVX-512F was detected on this CPU.
-                Some(super::fused::Isa::Avx512) => return unsafe { wide($($arg),*) },
-                // SAFETY: AVX2 was detected on this CPU.
-                Some(super::fused::Isa::Avx2) => return unsafe { avx2($($arg),*) },
-                None => {}
-            }
-            imp($($arg),*)
-        }
-    };
-}
+// The row loops below are compiled once per instruction set and picked at run time
+// (`hyperdet_kernels::multiversion!`): the same source, so the same bits on every set.
 
 multiversion! {
     /// `acc[ch] += x[r, ch]` over the rows of `x` (`c` columns).
@@ -290,8 +254,6 @@ impl Backward<Flex, 3> for BatchNormBackward {
             let gs = host_f32(&dout);
             backward(&xs, &gs, &gamma, &mean, &var, eps, n, c)
         };
-        let flex =
-            |v: Vec<f32>, shape: Vec<usize>| FlexTensor::from_data(TensorData::new(v, shape));
         if let Some(node) = node_x {
             grads.register::<Flex>(node.id, flex(dx, vec![n, c]));
         }
@@ -319,59 +281,27 @@ pub(crate) fn batch_norm_train(
     {
         return None;
     }
-    record::<NoCheckpointing>(x, gamma, beta, eps)
-        .or_else(|| record::<BalancedCheckpointing>(x, gamma, beta, eps))
-}
-
-fn record<C>(
-    x: &Tensor<2>,
-    gamma: &Tensor<1>,
-    beta: &Tensor<1>,
-    eps: f64,
-) -> Option<(Tensor<2>, Vec<f32>, Vec<f32>)>
-where
-    C: CheckpointStrategy,
-    DispatchTensor: DispatchKindConversion<Autodiff<Flex, C>>,
-{
-    let xa = x.clone().try_into_primitive::<Autodiff<Flex, C>>().ok()?;
-    let ga = gamma
-        .clone()
-        .try_into_primitive::<Autodiff<Flex, C>>()
-        .ok()?;
-    let ba = beta
-        .clone()
-        .try_into_primitive::<Autodiff<Flex, C>>()
-        .ok()?;
-    let xp = xa.primitive().clone();
-    let shape = xp.layout().shape();
-    let (n, c) = (shape[0], shape[1]);
-    let gamma_h = host_f32(ga.primitive()).into_owned();
-    let beta_h = host_f32(ba.primitive()).into_owned();
-    let (out, mean, var) = {
-        let xs = host_f32(&xp);
-        let (mean, var) = batch_stats(&xs, n, c);
-        let (scale, shift) = fold(&gamma_h, &beta_h, &mean, &var, eps);
-        (affine(&xs, c, &scale, &shift), mean, var)
-    };
-    let out = FlexTensor::from_data(TensorData::new(out, [n, c]));
-    let out = match BatchNormBackward
-        .prepare::<C>([xa.node(), ga.node(), ba.node()])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish(
-            NormState {
-                x: xp,
-                gamma: gamma_h,
-                mean: mean.clone(),
-                var: var.clone(),
-                eps,
-            },
-            out,
-        ),
-        OpsKind::UnTracked(prep) => prep.finish(out),
-    };
-    Some((Tensor::from_primitive::<Autodiff<Flex, C>>(out), mean, var))
+    record(BatchNormBackward, [x, gamma, beta], |[xp, gp, bp]| {
+        let shape = xp.layout().shape();
+        let (n, c) = (shape[0], shape[1]);
+        let gamma_h = host_f32(&gp).into_owned();
+        let beta_h = host_f32(&bp).into_owned();
+        let (out, mean, var) = {
+            let xs = host_f32(&xp);
+            let (mean, var) = batch_stats(&xs, n, c);
+            let (scale, shift) = fold(&gamma_h, &beta_h, &mean, &var, eps);
+            (affine(&xs, c, &scale, &shift), mean, var)
+        };
+        let state = NormState {
+            x: xp,
+            gamma: gamma_h,
+            mean: mean.clone(),
+            var: var.clone(),
+            eps,
+        };
+        (flex(out, [n, c]), state, (mean, var))
+    })
+    .map(|(out, (mean, var))| (out, mean, var))
 }
 
 #[cfg(test)]
@@ -379,7 +309,7 @@ mod tests {
     use super::*;
     use crate::sparse::{Sites, SparseBatchNorm, SparseBatchNormConfig, SparseTensor};
     use burn::module::Param;
-    use burn::tensor::Device;
+    use burn::tensor::{Device, TensorData};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use std::sync::Arc;

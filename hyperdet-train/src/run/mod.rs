@@ -17,7 +17,6 @@
 pub mod checkpoint;
 pub mod cputime;
 pub mod ema;
-pub mod malloc;
 pub mod optim;
 pub mod progress;
 pub mod scalars;

@@ -6,26 +6,19 @@
 //! product), each a pass over memory with its own buffer.
 //!
 //! Autodiff tensors (training) and other devices take burn's layers unchanged, as does every
-//! call with `HYPERDET_NO_FUSED` set (the A/B switch the sparse kernels share). The group
+//! call with `HYPERDET_NO_FUSED` set ([`crate::isa::disabled`]). The group
 //! statistics take two passes (mean, then squared deviations), in `f32` lanes over runs of
 //! 256 values and in `f64` across runs; the
 //! sigmoid uses [`exp`], a polynomial exponential within 2 ulp of `f32::exp` that vectorises.
 
 use burn::backend::Flex;
-
-use crate::dense::host_f32;
 use burn::nn::GroupNorm;
 use burn::tensor::activation;
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
-/// Whether the host passes that replace chains of tensor operations are switched off
-/// (`HYPERDET_NO_FUSED` set, the A/B switch of this pass and of hyperdet-det's fused kernels);
-/// read once.
-pub fn disabled() -> bool {
-    static OFF: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *OFF.get_or_init(|| std::env::var_os("HYPERDET_NO_FUSED").is_some())
-}
+use crate::autodiff::host_f32;
+use crate::isa::disabled;
 
 /// `GN(x)`, then `* (1 + scale) + shift` where `film = Some((scale, shift))` (each `[b, c, 1,
 /// 1]`), then SiLU where `silu`: on the host for a plain CPU `f32` tensor, else burn's layers.
@@ -122,76 +115,48 @@ fn host(
     ))
 }
 
-/// `(mean, variance)` of a group (two passes: the mean, then squared deviations from it),
-/// summed in eight `f32` lanes over runs of 256 values and across runs in `f64`.
-fn stats(src: &[f32]) -> (f64, f64) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: AVX2 was detected on this CPU.
-        return unsafe { stats_avx2(src) };
-    }
-    stats_loop(src)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn stats_avx2(src: &[f32]) -> (f64, f64) {
-    stats_loop(src)
-}
-
-#[inline(always)]
-fn stats_loop(src: &[f32]) -> (f64, f64) {
-    #[inline(always)]
-    fn sum(src: &[f32], f: impl Fn(f32) -> f32) -> f64 {
-        let mut total = 0.0f64;
-        for run in src.chunks(256) {
-            let mut acc = [0.0f32; 8];
-            let whole = run.len() - run.len() % 8;
-            for x in run[..whole].chunks_exact(8) {
-                for l in 0..8 {
-                    acc[l] += f(x[l]);
+crate::multiversion! {
+    /// `(mean, variance)` of a group (two passes: the mean, then squared deviations from it),
+    /// summed in eight `f32` lanes over runs of 256 values and across runs in `f64`.
+    fn stats(src: &[f32]) -> (f64, f64) {
+        #[inline(always)]
+        fn sum(src: &[f32], f: impl Fn(f32) -> f32) -> f64 {
+            let mut total = 0.0f64;
+            for run in src.chunks(256) {
+                let mut acc = [0.0f32; 8];
+                let whole = run.len() - run.len() % 8;
+                for x in run[..whole].chunks_exact(8) {
+                    for l in 0..8 {
+                        acc[l] += f(x[l]);
+                    }
                 }
+                total += acc.iter().map(|&a| f64::from(a)).sum::<f64>();
+                total += run[whole..].iter().map(|&v| f64::from(f(v))).sum::<f64>();
             }
-            total += acc.iter().map(|&a| f64::from(a)).sum::<f64>();
-            total += run[whole..].iter().map(|&v| f64::from(f(v))).sum::<f64>();
+            total
         }
-        total
+        let n = src.len() as f64;
+        let mean = sum(src, |v| v) / n;
+        let m = mean as f32;
+        let var = sum(src, |v| (v - m) * (v - m)) / n;
+        (mean, var)
     }
-    let n = src.len() as f64;
-    let mean = sum(src, |v| v) / n;
-    let m = mean as f32;
-    let var = sum(src, |v| (v - m) * (v - m)) / n;
-    (mean, var)
 }
 
-/// `dst = (src - m) a + d`, then `dst = dst / (1 + exp(-dst))` where `silu`.
-fn affine_act(dst: &mut [f32], src: &[f32], mad: [f32; 3], silu: bool) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: AVX2 was detected on this CPU.
-        return unsafe { affine_act_avx2(dst, src, mad, silu) };
-    }
-    affine_act_loop(dst, src, mad, silu);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn affine_act_avx2(dst: &mut [f32], src: &[f32], mad: [f32; 3], silu: bool) {
-    affine_act_loop(dst, src, mad, silu);
-}
-
-/// The loop of [`affine_act`] (the same source for every instruction set: the same bits, as
-/// Rust does not contract `a * b + c`).
-#[inline(always)]
-fn affine_act_loop(dst: &mut [f32], src: &[f32], [m, a, d]: [f32; 3], silu: bool) {
-    if silu {
-        for (o, &v) in dst.iter_mut().zip(src) {
-            let y = (v - m) * a + d;
-            *o = y / (1.0 + exp(-y));
-        }
-    } else {
-        for (o, &v) in dst.iter_mut().zip(src) {
-            *o = (v - m) * a + d;
+crate::multiversion! {
+    /// `dst = (src - m) a + d` (`mad = [m, a, d]`), then `dst = dst / (1 + exp(-dst))` where
+    /// `silu`.
+    fn affine_act(dst: &mut [f32], src: &[f32], mad: [f32; 3], silu: bool) {
+        let [m, a, d] = mad;
+        if silu {
+            for (o, &v) in dst.iter_mut().zip(src) {
+                let y = (v - m) * a + d;
+                *o = y / (1.0 + exp(-y));
+            }
+        } else {
+            for (o, &v) in dst.iter_mut().zip(src) {
+                *o = (v - m) * a + d;
+            }
         }
     }
 }
