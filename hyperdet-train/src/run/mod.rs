@@ -19,7 +19,6 @@ pub mod checkpoint;
 pub mod cputime;
 pub mod ema;
 pub mod machine;
-pub mod malloc;
 pub mod optim;
 pub mod progress;
 pub mod scalars;
