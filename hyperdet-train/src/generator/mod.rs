@@ -333,6 +333,26 @@ pub struct GenBench {
     pub sampler_over_one_step: Option<f64>,
     /// Peak resident memory of the process (VmHWM), MiB.
     pub peak_rss_mib: Option<f64>,
+    /// The device allocator's pools after the measurements (`None` on the CPU backend, which
+    /// reports none): the sum over pools of the most pages each held at once (an upper bound
+    /// on the peak held together, which the training step sets), and the bytes reserved at the
+    /// end, MiB.
+    pub device_pool_peak_mib: Option<f64>,
+    pub device_reserved_mib: Option<f64>,
+}
+
+/// The device pools' peak (sum over pools of the most pages held at once x page size) and the
+/// bytes reserved now, MiB; `None` where the backend reports no pools.
+pub fn device_pool_mib(device: &burn::tensor::Device) -> (Option<f64>, Option<f64>) {
+    let mib = |b: u64| b as f64 / (1024.0 * 1024.0);
+    let peak = device.memory_pool_report().map(|pools| {
+        mib(pools
+            .iter()
+            .map(|p| p.pages_peak.saturating_mul(p.page_size))
+            .sum())
+    });
+    let reserved = device.memory_pool_usage().map(|u| mib(u.bytes_reserved));
+    (peak, reserved)
 }
 
 /// The process's peak resident set (Linux `VmHWM`), MiB.
@@ -435,6 +455,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
             })? / k as f64,
         )
     };
+    let (device_pool_peak_mib, device_reserved_mib) = device_pool_mib(&plain);
     let b = GenBench {
         name: cfg.name.clone(),
         resolution: r,
@@ -450,6 +471,8 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         one_step_ms_per_keyframe: eval_ms / k as f64,
         sampler_over_one_step: sample_ms_per_keyframe.map(|s| s / (eval_ms / k as f64)),
         peak_rss_mib: peak_rss_mib(),
+        device_pool_peak_mib,
+        device_reserved_mib,
     };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&b)?);
@@ -474,6 +497,13 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
             b.gflops_per_keyframe_sample,
             o(b.peak_rss_mib)
         );
+        if b.device_pool_peak_mib.is_some() || b.device_reserved_mib.is_some() {
+            println!(
+                "  device memory: pool peak {} MiB, reserved at the end {} MiB",
+                o(b.device_pool_peak_mib),
+                o(b.device_reserved_mib)
+            );
+        }
         println!(
             "  one-step student {:.0} ms per keyframe ({:.1} GFLOPs); sampler / one step = {}",
             b.one_step_ms_per_keyframe,
