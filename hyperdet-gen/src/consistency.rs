@@ -131,13 +131,8 @@ impl ConsistencyConfig {
     }
 
     /// One consistency-distillation loss (Song et al. Algorithm 2):
-    /// `n ~ U{0..N-2}` per sample, `x_t = x0 + t_n z`; one teacher Heun step from `t_n` to
-    /// `t_{n+1}` without gradient, `x2 = x_t + (t_{n+1} - t_n) (d + d') / 2`; loss
-    /// `mean ||f_theta(x_t, t_n) - stopgrad f_theta-(x2, t_{n+1})||^2`.
-    ///
-    /// `teacher` (EDM preconditioning by `edm`) and `target` (the EMA copy of the student) are
-    /// best passed as `valid()` modules: their outputs are taken off the graph either way.
-    /// Only `student` gets gradients.
+    /// `n ~ U{0..N-2}` per sample, then `z ~ N(0, I)`, both drawn from `rng` in that order, and
+    /// [`Self::distillation_loss_at`].
     #[allow(clippy::too_many_arguments)]
     pub fn distillation_loss<T: ConditionalNet, S: ConditionalNet, E: ConditionalNet>(
         &self,
@@ -156,14 +151,58 @@ impl ConsistencyConfig {
             ));
         }
         let b = x0.dims()[0];
-        let sig = self.sigmas();
         let n: Vec<usize> = (0..b)
             .map(|_| rng.random_range(0..self.steps - 1))
             .collect();
+        let z = noise::normal(x0.dims(), rng, &x0.device());
+        self.distillation_loss_at(edm, teacher, student, target, x0, cond, views, &n, z)
+    }
+
+    /// The consistency-distillation loss for given sigma indices `n` (one per sample, each in
+    /// `0..N-1`, into [`Self::sigmas`]) and noise `z`: `x_t = x0 + t_n z`; one teacher Heun step
+    /// from `t_n` to `t_{n+1}` without gradient, `x2 = x_t + (t_{n+1} - t_n) (d + d') / 2`; loss
+    /// `mean ||f_theta(x_t, t_n) - stopgrad f_theta-(x2, t_{n+1})||^2`.
+    ///
+    /// `teacher` (EDM preconditioning by `edm`) and `target` (the EMA copy of the student) are
+    /// best passed as `valid()` modules: their outputs are taken off the graph either way.
+    /// Only `student` gets gradients.
+    #[allow(clippy::too_many_arguments)]
+    pub fn distillation_loss_at<T: ConditionalNet, S: ConditionalNet, E: ConditionalNet>(
+        &self,
+        edm: &EdmConfig,
+        teacher: &T,
+        student: &S,
+        target: &E,
+        x0: Tensor<4>,
+        cond: Tensor<4>,
+        views: &[usize],
+        n: &[usize],
+        z: Tensor<4>,
+    ) -> Result<Tensor<1>, NetError> {
+        if self.steps < 2 {
+            return Err(NetError::Argument(
+                "distillation needs N >= 2 sigmas".into(),
+            ));
+        }
+        let b = x0.dims()[0];
+        if n.len() != b || z.dims() != x0.dims() {
+            return Err(NetError::Shape(format!(
+                "distillation loss: x0 {:?}, noise {:?}, {} sigma indices",
+                x0.dims(),
+                z.dims(),
+                n.len()
+            )));
+        }
+        if let Some(&i) = n.iter().find(|&&i| i + 1 >= self.steps) {
+            return Err(NetError::Argument(format!(
+                "distillation sigma index {i}: must be below N - 1 = {} (it steps to index i + 1)",
+                self.steps - 1
+            )));
+        }
+        let sig = self.sigmas();
         let t_n: Vec<f64> = n.iter().map(|&i| sig[i]).collect();
         let t_n1: Vec<f64> = n.iter().map(|&i| sig[i + 1]).collect();
         let d = x0.device();
-        let z = noise::normal(x0.dims(), rng, &d);
         // x_t = x0 + t_n z.
         let xt = x0 + z * noise::per_sample(&t_n, &d);
         // Teacher Heun step t_n -> t_{n+1}, off the graph.
