@@ -112,7 +112,7 @@ else
     row "Vulkan loader" "ABSENT: no libvulkan.so.1 on the system or in the pack (install libvulkan1)" "needed by wgpu" 0
 fi
 icds=$(ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json /usr/local/share/vulkan/icd.d/*.json 2>/dev/null |
-    xargs -r -n1 basename | tr '\n' ' ')
+    xargs -r -n1 basename | tr '\n' ' ' | sed 's/ $//')
 if ! echo "$icds" | grep -qi nvidia && has_lib libGLX_nvidia.so.0; then
     # NVIDIA's Vulkan driver is libGLX_nvidia; containers often get the library without its
     # ICD file (driver capabilities without "graphics").
@@ -134,12 +134,14 @@ else
     dets=(voxelnext_smoke centerpoint_smoke voxelnext_default_latency centerpoint_default_latency)
     gen=gen_paper_edm dist=distill_paper det_full=voxelnext_default_latency
 fi
-# Work copies: batch 1 (one keyframe, three views) for the one-step runs, runs under the work dir.
+# Work copies: batch 1 (one keyframe, three views) for the one-step runs, runs under the work
+# dir, the data root the smoke dataset (a generator's run key holds its config as loaded, so
+# train-gen, distill and infer must all see the same root).
+data="$work/data/smoke"
 for c in "${dets[@]}" "$gen" "$dist" gen_smoke_edm; do
     sed -e 's/^batch_size = .*/batch_size = 1/' -e "s#^out_dir = .*#out_dir = \"$work/runs\"#" \
-        "$pack/experiments/$c.toml" >"$work/cfg/$c.toml"
+        -e "s#^root = .*#root = \"$data\"#" "$pack/experiments/$c.toml" >"$work/cfg/$c.toml"
 done
-data="$work/data/smoke"
 
 # --- the dataset (CPU) -----------------------------------------------------------------------
 run_step 60 synth "$hd" synth --preset smoke --out "$data"
@@ -238,7 +240,7 @@ if [ "$ok" = 0 ] && [ -s "$json" ]; then
     what="infer $det_full + $dist (untrained, $n keyframes released every 500 ms, medians)"
     row "$what: refinement (accumulate + validate + compensate)" "$(fmt "$(sum accumulate validate compensate)") ms (read $(fmt "$(stage read)") ms)" "refinement 42 ms" "$secs"
     row "$what: views + one-step student + recovery" "$(fmt "$(stage views)") + $(fmt "$(stage generator)") + $(fmt "$(stage recovery)") ms" "student 69 ms" 0
-    row "$what: detector (voxelize + network + decode)" "$(fmt "$(sum voxelize detector decode)") ms" "VoxelNeXt 43 ms" 0
+    row "$what: detector (voxelize + network + decode)" "$(fmt "$(sum voxelize detector decode)") ms ($(fmt "$(json_num mean_points "$json")") points per keyframe from the untrained generator)" "VoxelNeXt 43 ms" 0
     row "$what: end to end" "$(fmt "$(json_num end_to_end_median_ms "$json")") ms (p95 $(fmt "$(json_num end_to_end_p95_ms "$json")") ms)" "pipeline 154 ms" 0
 else
     fail_row "infer $det_full + $dist" "pipeline 154 ms"
