@@ -90,13 +90,13 @@ fn heun_is_second_order_on_the_gaussian_denoiser() {
     eprintln!("N = 40, 80, 160: Heun relative errors {heun:?}, Euler {euler:?}");
     // Measured (f64 prototype of the same sums): Heun 9.8e-3, 2.3e-3, 5.6e-4 (ratios 4.22,
     // 4.11); Euler 7.0e-2, 3.5e-2, 1.8e-2 (ratios 1.99, 1.99).
-    for i in 0..2 {
-        let h = heun[i] / heun[i + 1];
+    for (hw, ew) in heun.windows(2).zip(euler.windows(2)) {
+        let h = hw[0] / hw[1];
         assert!(
             (3.6..4.6).contains(&h),
             "Heun's error should fall ~4x per doubling of the steps: {heun:?} (ratio {h:.3})"
         );
-        let e = euler[i] / euler[i + 1];
+        let e = ew[0] / ew[1];
         assert!(
             (1.8..2.2).contains(&e),
             "Euler's error should fall ~2x per doubling of the steps: {euler:?} (ratio {e:.3})"
@@ -125,8 +125,8 @@ fn flow_euler_is_first_order_on_the_exact_gaussian_velocity() {
     }
     eprintln!("N = 20, 40, 80: flow Euler relative errors {err:?}");
     // Measured (f64 prototype): 7.2e-2, 3.6e-2, 1.8e-2 (ratios 1.97, 1.98).
-    for i in 0..2 {
-        let r = err[i] / err[i + 1];
+    for w in err.windows(2) {
+        let r = w[0] / w[1];
         assert!(
             (1.8..2.2).contains(&r),
             "the flow Euler sampler's error should fall ~2x per doubling of the steps: {err:?} (ratio {r:.3})"
