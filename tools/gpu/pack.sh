@@ -2,7 +2,7 @@
 # Builds, strips and packs what tools/gpu/check.sh needs into one directory, for a GPU machine
 # that reaches no package registry and takes at most 64 MiB of carried files (docs/gpu.md):
 #   bin/hyperdet      the CLI built with --features wgpu, stripped
-#   bin/wgpu_parity   the wgpu parity test binary (hyperdet-det/tests/wgpu_parity.rs), stripped
+#   bin/wgpu_parity   the wgpu parity test binary (the workspace test target wgpu_parity), stripped
 #   lib/libvulkan.so.1  this machine's Vulkan loader, used only where the GPU machine has none
 #   experiments/      the configs check.sh runs
 #   check.sh, MANIFEST (commit, sizes, sha256)
