@@ -214,23 +214,13 @@ else
 fi
 
 # --- infer with full-size (untrained) models -------------------------------------------------
-det_ck="$work/runs/$(sed -n 's/^name = "\(.*\)"/\1/p' "$work/cfg/$det_full.toml")/checkpoint.hdck"
-run_step 60 "train-det-$det_full" "$hd" train-det "$work/cfg/$det_full.toml" --data "$data" --stop-after 1 --no-eval --device "$dev"
+# `infer --untrained`: the detector and the student start from their configs' initial weights
+# (their cost does not depend on them) and recovery reads the condition's own views, so no
+# training step (and no paper-scale training memory) is needed for the latency rows.
+run_step 90 infer "$hd" infer --untrained --detector "$work/cfg/$det_full.toml" \
+    --generator "$work/cfg/$dist.toml" --data "$data" --split mini_val --max-frames 6 \
+    --period-ms 500 --out "$work/submission.json" --json --device "$dev"
 ok=$rc
-if [ "$ok" = 0 ]; then
-    run_step 60 "train-gen-$gen" "$hd" train-gen "$work/cfg/$gen.toml" --data "$data" --stop-after 1 --device "$dev"
-    ok=$rc
-fi
-if [ "$ok" = 0 ]; then
-    run_step 60 "distill-$dist" "$hd" distill "$work/cfg/$dist.toml" --data "$data" --stop-after 1 --device "$dev"
-    ok=$rc
-fi
-if [ "$ok" = 0 ]; then
-    run_step 90 infer "$hd" infer --detector "$work/cfg/$det_full.toml" --checkpoint "$det_ck" \
-        --generator "$work/cfg/$dist.toml" --data "$data" --split mini_val --max-frames 6 \
-        --period-ms 500 --out "$work/submission.json" --json --device "$dev"
-    ok=$rc
-fi
 json="$work/infer.json"
 sed -n '/^{/,/^}/p' "$log" >"$json"
 if [ "$ok" = 0 ] && [ -s "$json" ]; then
@@ -240,7 +230,7 @@ if [ "$ok" = 0 ] && [ -s "$json" ]; then
     what="infer $det_full + $dist (untrained, $n keyframes released every 500 ms, medians)"
     row "$what: refinement (accumulate + validate + compensate)" "$(fmt "$(sum accumulate validate compensate)") ms (read $(fmt "$(stage read)") ms)" "refinement 42 ms" "$secs"
     row "$what: views + one-step student + recovery" "$(fmt "$(stage views)") + $(fmt "$(stage generator)") + $(fmt "$(stage recovery)") ms" "student 69 ms" 0
-    row "$what: detector (voxelize + network + decode)" "$(fmt "$(sum voxelize detector decode)") ms ($(fmt "$(json_num mean_points "$json")") points per keyframe from the untrained generator)" "VoxelNeXt 43 ms" 0
+    row "$what: detector (voxelize + network + decode)" "$(fmt "$(sum voxelize detector decode)") ms ($(fmt "$(json_num mean_points "$json")") points per keyframe: the condition plus its recovered cells)" "VoxelNeXt 43 ms" 0
     row "$what: end to end" "$(fmt "$(json_num end_to_end_median_ms "$json")") ms (p95 $(fmt "$(json_num end_to_end_p95_ms "$json")") ms)" "pipeline 154 ms" 0
 else
     fail_row "infer $det_full + $dist" "pipeline 154 ms"
