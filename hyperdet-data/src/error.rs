@@ -19,6 +19,16 @@ pub enum DatasetError {
         column: usize,
         message: String,
     },
+    /// A table that is JSON but not of its shape: the record (index from 0, and its token
+    /// where it has one) and the field at fault.
+    #[error("{path}: record {record}{}, field {field}: {message}", token.as_ref().map(|t| format!(" (token {t:?})")).unwrap_or_default())]
+    Record {
+        path: PathBuf,
+        record: usize,
+        token: Option<String>,
+        field: String,
+        message: String,
+    },
     #[error("{root}: no version directory matching v<major>.<minor>-(mini|trainval|test) found")]
     NoVersion { root: PathBuf },
     #[error("{path}: version directory not found")]

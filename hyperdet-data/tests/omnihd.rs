@@ -382,7 +382,7 @@ fn malformed_json_reports_line_and_column() {
     let d = copy();
     std::fs::write(
         table_path(d.path(), "ego_pose"),
-        "[\n  {\"token\": \"1\",\n   \"scene_token\": 5}\n]",
+        "[\n  {\"token\": \"1\",\n   \"scene_token\": 5,}\n]",
     )
     .unwrap();
     match Dataset::open(d.path()) {
@@ -392,6 +392,28 @@ fn malformed_json_reports_line_and_column() {
             assert!(path.ends_with("ego_pose.json"));
             assert_eq!(line, 3);
             assert!(column > 0);
+        }
+        other => panic!("{other:?}"),
+    }
+    // JSON of the wrong shape names the record and the field instead.
+    std::fs::write(
+        table_path(d.path(), "ego_pose"),
+        "[\n  {\"token\": \"1\",\n   \"scene_token\": 5}\n]",
+    )
+    .unwrap();
+    match Dataset::open(d.path()) {
+        Err(DatasetError::Record {
+            path,
+            record,
+            token,
+            field,
+            ..
+        }) => {
+            assert!(path.ends_with("ego_pose.json"));
+            assert_eq!(
+                (record, token.as_deref(), field.as_str()),
+                (0, Some("1"), "scene_token")
+            );
         }
         other => panic!("{other:?}"),
     }

@@ -53,7 +53,162 @@ fn load<T: DeserializeOwned>(path: &Path) -> Result<T, DatasetError> {
         path: path.to_path_buf(),
         source,
     })?;
-    serde_json::from_slice(bytes.bytes()).map_err(|e| DatasetError::json(path, &e))
+    serde_json::from_slice(bytes.bytes()).map_err(|e| locate(path, bytes.bytes(), &e))
+}
+
+/// The error of a table that is JSON but not of the table's shape, naming the record (its
+/// index and token) and the field; malformed JSON keeps its line and column.
+fn locate(path: &Path, bytes: &[u8], e: &serde_json::Error) -> DatasetError {
+    use serde_json::Value;
+    if !e.is_data() {
+        return DatasetError::json(path, e);
+    }
+    let Ok(Value::Array(rows)) = serde_json::from_slice::<Value>(bytes) else {
+        return DatasetError::json(path, e);
+    };
+    // The record: the last one that starts before the error's position.
+    let (line, column) = (e.line(), e.column());
+    let offset = bytes
+        .split_inclusive(|&b| b == b'\n')
+        .take(line.saturating_sub(1))
+        .map(<[u8]>::len)
+        .sum::<usize>()
+        + column.saturating_sub(1);
+    let starts = record_starts(bytes);
+    let record = starts.iter().rposition(|&s| s <= offset).unwrap_or(0);
+    let Some(row) = rows.get(record) else {
+        return DatasetError::json(path, e);
+    };
+    let token = row.get("token").map(|t| match t {
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    });
+    let message = e.to_string();
+    let message = match message.rfind(" at line ") {
+        Some(i) => message[..i].to_string(),
+        None => message,
+    };
+    let start = starts.get(record).copied().unwrap_or(0).min(bytes.len());
+    let mut field = field_at(&bytes[start..offset.clamp(start, bytes.len())]);
+    if let Some(name) = message
+        .strip_prefix("missing field `")
+        .and_then(|m| m.split('`').next())
+    {
+        field = match field.rsplit_once('.') {
+            Some((parent, _)) => format!("{parent}.{name}"),
+            None => name.to_string(),
+        };
+    }
+    DatasetError::Record {
+        path: path.to_path_buf(),
+        record,
+        token,
+        field,
+        message,
+    }
+}
+
+/// The byte offsets where the top-level array's elements start.
+fn record_starts(bytes: &[u8]) -> Vec<usize> {
+    let (mut depth, mut in_str, mut esc) = (0usize, false, false);
+    let mut out = Vec::new();
+    let mut expect = false;
+    for (i, &b) in bytes.iter().enumerate() {
+        if in_str {
+            match (esc, b) {
+                (true, _) => esc = false,
+                (false, b'\\') => esc = true,
+                (false, b'"') => in_str = false,
+                _ => {}
+            }
+            continue;
+        }
+        if expect && !b.is_ascii_whitespace() {
+            out.push(i);
+            expect = false;
+        }
+        match b {
+            b'"' => in_str = true,
+            b'[' | b'{' => {
+                depth += 1;
+                if depth == 1 && b == b'[' {
+                    expect = true;
+                }
+            }
+            b']' | b'}' => depth = depth.saturating_sub(1),
+            b',' if depth == 1 => expect = true,
+            _ => {}
+        }
+    }
+    out
+}
+
+/// The path of keys open at the end of `text` (one record's JSON up to the error), e.g.
+/// `annotations[1].center` or `timestamp`: the innermost object keys and array indices.
+fn field_at(text: &[u8]) -> String {
+    enum Open {
+        Object(Option<String>),
+        Array(usize),
+    }
+    let mut stack: Vec<Open> = Vec::new();
+    let (mut in_str, mut esc) = (false, false);
+    let mut s = String::new();
+    let mut last_str: Option<String> = None;
+    for &b in text {
+        if in_str {
+            match (esc, b) {
+                (true, _) => {
+                    esc = false;
+                    s.push(b as char);
+                }
+                (false, b'\\') => esc = true,
+                (false, b'"') => {
+                    in_str = false;
+                    last_str = Some(std::mem::take(&mut s));
+                }
+                _ => s.push(b as char),
+            }
+            continue;
+        }
+        match b {
+            b'"' => in_str = true,
+            b':' => {
+                if let Some(Open::Object(k)) = stack.last_mut() {
+                    *k = last_str.take();
+                }
+            }
+            b'{' => stack.push(Open::Object(None)),
+            b'[' => stack.push(Open::Array(0)),
+            b'}' | b']' => {
+                stack.pop();
+            }
+            b',' => match stack.last_mut() {
+                Some(Open::Array(i)) => *i += 1,
+                Some(Open::Object(k)) => *k = None,
+                None => {}
+            },
+            _ => {}
+        }
+    }
+    let mut out = String::new();
+    for (depth, o) in stack.iter().enumerate() {
+        match o {
+            Open::Object(Some(k)) => {
+                if !out.is_empty() {
+                    out.push('.');
+                }
+                out.push_str(k);
+            }
+            Open::Object(None) => {}
+            Open::Array(i) if depth > 0 => out.push_str(&format!("[{i}]")),
+            Open::Array(_) => {}
+        }
+    }
+    if out.is_empty() {
+        "(the record)".into()
+    } else {
+        out
+    }
 }
 
 fn index_of<T>(
@@ -113,10 +268,12 @@ pub fn record_time(
 ) -> Result<i64, DatasetError> {
     match explicit {
         Some(t) => Ok(t),
-        None => token.parse().map_err(|_| DatasetError::Invalid {
-            table,
-            token: token.into(),
-            reason: "has no timestamp and its token is not an integer (microseconds)".into(),
+        None => python_int(&serde_json::Value::String(token.into())).map_err(|_| {
+            DatasetError::Invalid {
+                table,
+                token: token.into(),
+                reason: "has no timestamp and its token is not an integer (microseconds)".into(),
+            }
         }),
     }
 }
@@ -152,11 +309,8 @@ impl OmniHdDb {
                                 } else {
                                     load(&p("imu_data"))?
                                 };
-                                let meta = if p("meta").exists() {
-                                    load(&p("meta"))?
-                                } else {
-                                    Vec::new()
-                                };
+                                // Required, as by the devkit (`NewScenes` opens it).
+                                let meta = load(&p("meta"))?;
                                 Ok((
                                     imu,
                                     load(&p("sensor_calibration"))?,

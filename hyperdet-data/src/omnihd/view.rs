@@ -85,7 +85,7 @@ impl OmniHdDb {
             }
             out.sample.push(ts::Sample {
                 token: s.token.clone(),
-                timestamp: s.timestamp,
+                timestamp: record_time("sample", &s.token, s.timestamp)?,
                 scene_token: s.scene_token.clone(),
                 prev: s.prev.clone(),
                 next: s.next.clone(),
@@ -329,7 +329,7 @@ impl OmniHdDb {
         // Annotations, in sample table order.
         let mut box_ego = Vec::new();
         let mut categories: BTreeSet<&str> = BTreeSet::new();
-        let mut visibilities: BTreeSet<i64> = BTreeSet::new();
+        let mut visibilities: BTreeSet<String> = BTreeSet::new();
         let mut instances: HashMap<String, usize> = HashMap::new();
         // Per sample: track id -> annotation token.
         let mut by_id: HashMap<&str, HashMap<String, String>> = HashMap::new();
@@ -386,7 +386,7 @@ impl OmniHdDb {
                 let token = annotation_token(&s.token, i);
                 let inst = format!("{}_{id}_{}", s.scene_token, b.category);
                 categories.insert(&b.category);
-                visibilities.insert(b.visibility.value());
+                visibilities.insert(b.visibility.text());
                 let centre = [b.center.x, b.center.y, b.center.z];
                 let g = global_from_ego.transform_point(&Point3::from(centre));
                 let q = global_from_ego.rotation * yaw_quat(b.rotation.z);
@@ -413,7 +413,7 @@ impl OmniHdDb {
                     sample_token: s.token.clone(),
                     instance_token: inst,
                     attribute_tokens: Vec::new(),
-                    visibility_token: visibility_token(b.visibility.value()),
+                    visibility_token: visibility_token(&b.visibility.text()),
                     translation: [g.x, g.y, g.z],
                     size,
                     rotation: quat_to_wxyz(&q),
@@ -445,8 +445,8 @@ impl OmniHdDb {
         out.visibility = visibilities
             .into_iter()
             .map(|v| ts::Visibility {
-                token: visibility_token(v),
-                level: v.to_string(),
+                token: visibility_token(&v),
+                level: v.clone(),
                 description: "OmniHD visibility flag".into(),
             })
             .collect();
@@ -474,6 +474,6 @@ fn category_token(name: &str) -> String {
     format!("omnihd_category_{name}")
 }
 
-fn visibility_token(v: i64) -> String {
+fn visibility_token(v: &str) -> String {
     format!("omnihd_visibility_{v}")
 }

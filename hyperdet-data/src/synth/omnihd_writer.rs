@@ -377,7 +377,7 @@ pub fn scene_tables(
         .enumerate()
         .map(|(k, s)| Sample {
             token: token_of[s.token.as_str()].clone(),
-            timestamp: s.timestamp,
+            timestamp: Some(s.timestamp),
             scene_token: clip.clone(),
             prev: map_tok(&s.prev),
             next: map_tok(&s.next),
