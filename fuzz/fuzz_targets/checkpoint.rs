@@ -6,40 +6,9 @@
 //! it decodes, every group is read back as a module's tensors and as Adam moments, and the
 //! checkpoint must survive `encode` and `decode` unchanged (its encoding is a fixed point).
 //! Every step gives a value or an error, never a panic, an abort or an unbounded allocation.
+//!
+//! The body is `hyperdet_fuzz::checkpoint::run` (`fuzz/src/checkpoint.rs`), which
+//! `hyperdet-train/tests/fuzz_seeds.rs` also runs on every seed, on the stable toolchain.
 #![no_main]
 
-use hyperdet_data::hash::fnv1a;
-use hyperdet_train::run::checkpoint::{Checkpoint, KIND};
-use libfuzzer_sys::fuzz_target;
-use std::path::Path;
-
-fuzz_target!(|data: &[u8]| {
-    let Some((&mode, rest)) = data.split_first() else {
-        return;
-    };
-    let mut bytes = rest.to_vec();
-    if mode & 1 != 0 && bytes.len() >= 8 {
-        bytes[..4].copy_from_slice(&KIND.magic);
-        bytes[4..8].copy_from_slice(&KIND.version.to_le_bytes());
-    }
-    if mode & 2 != 0 {
-        let sum = fnv1a(&bytes);
-        bytes.extend_from_slice(&sum.to_le_bytes());
-    }
-    let path = Path::new("fuzz.hdck");
-    let Ok(ck) = Checkpoint::decode(&bytes, path) else {
-        return;
-    };
-    for g in &ck.groups {
-        let _ = ck.module_tensors(&g.name);
-        let _ = ck.adam(&g.name);
-    }
-    let _ = ck.check_config(&serde_json::Value::Null, path);
-    let once = ck.encode().expect("a decoded checkpoint encodes");
-    let again = Checkpoint::decode(&once, path).expect("its encoding decodes");
-    assert_eq!(
-        again.encode().expect("encodes again"),
-        once,
-        "encode(decode(encode(ck))) differs from encode(ck)"
-    );
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| hyperdet_fuzz::checkpoint::run(data));

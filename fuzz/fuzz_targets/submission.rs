@@ -5,25 +5,9 @@
 //!
 //! The first byte picks the case: even, the rest is a run of `results` members; odd, a whole
 //! file. Inputs that are not UTF-8 are skipped (the file reader refuses them before parsing).
+//!
+//! The body is `hyperdet_fuzz::submission::run` (`fuzz/src/submission.rs`), which
+//! `hyperdet-train/tests/fuzz_seeds.rs` also runs on every seed, on the stable toolchain.
 #![no_main]
 
-use hyperdet_det::eval::submission::fuzzing::{members, whole};
-use libfuzzer_sys::fuzz_target;
-
-fuzz_target!(|data: &[u8]| {
-    let Some((&mode, rest)) = data.split_first() else {
-        return;
-    };
-    let Ok(text) = std::str::from_utf8(rest) else {
-        return;
-    };
-    if mode & 1 == 0 {
-        let (fast, serde) = members(text);
-        if let Some(fast) = fast {
-            assert_eq!(fast, serde, "fast and serde readers differ on {text:?}");
-        }
-    } else {
-        let (ours, serde) = whole(text);
-        assert_eq!(ours, serde, "from_json_str and serde differ on {text:?}");
-    }
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| hyperdet_fuzz::submission::run(data));
