@@ -255,7 +255,7 @@ mod tests {
         for len in 0..bytes.len() {
             assert!(decode(&bytes[..len], Path::new("t")).is_err(), "len {len}");
         }
-        for i in (0..bytes.len()).step_by(7) {
+        for i in 0..bytes.len() {
             let mut b = bytes.clone();
             b[i] ^= 0x5a;
             assert!(decode(&b, Path::new("t")).is_err(), "byte {i}");
