@@ -67,6 +67,15 @@ fn open(root: &Path) -> Result<Dataset> {
 
 /// Runs a stage (resuming what it left) on `device` and writes its record; its result.
 pub fn run(s: &Stage, device: DeviceChoice) -> Result<Json> {
+    // One run of a stage at a time on a work directory (docs/reproduce.md, "Concurrency").
+    let _held = super::lock::StageLock::acquire(&s.dir, &s.label, &mut |m| eprintln!("{m}"))?;
+    if status(s).is_none() {
+        eprintln!(
+            "stage {} was finished by the other run: not run again",
+            s.label
+        );
+        return read_result(&s.dir);
+    }
     std::fs::create_dir_all(&s.dir).with_context(|| format!("creating {}", s.dir.display()))?;
     write_atomic(
         &s.dir.join("stage.json"),

@@ -12,6 +12,7 @@
 pub mod exec;
 pub mod experiment;
 pub mod figures_out;
+pub mod lock;
 pub mod plan;
 pub mod tables;
 
