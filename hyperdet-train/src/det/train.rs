@@ -250,16 +250,17 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
             step_ms.push(ts.elapsed().as_secs_f64() * 1e3);
             pb.inc(1);
             if pos.step.is_multiple_of(cfg.train.checkpoint_every) {
-                save(&model, &state, pos)?;
                 scalars.flush()?;
+                save(&model, &state, pos)?;
             }
         }
         pos.epoch += 1;
         pos.batch = 0;
-        save(&model, &state, pos)?;
         scalars.flush()?;
+        save(&model, &state, pos)?;
     }
     if stopped {
+        scalars.flush()?;
         save(&model, &state, pos)?;
     }
     scalars.flush()?;
@@ -326,6 +327,7 @@ pub fn train_step(
     let out = model.forward(&voxels, device)?;
     let l = model.loss(&out, &boxes, device)?;
     let total = l.hm * cfg.model.loss.hm_weight + l.loc * cfg.model.loss.loc_weight;
+    let total = crate::run::test_loss(total, state.step);
     if !total.is_finite() {
         bail!("loss is {total} (heatmap {}, loc {})", l.hm, l.loc);
     }

@@ -356,7 +356,7 @@ pub fn distill(d: &Distill, opts: &DistillOptions) -> Result<DistillOutcome> {
                 &mut rng,
             )
             .with_context(|| format!("step {}", pos.step))?;
-        let value = f64::from(l.clone().into_scalar::<f32>());
+        let value = crate::run::test_loss(f64::from(l.clone().into_scalar::<f32>()), pos.step);
         if !value.is_finite() {
             bail!(
                 "step {}: loss is {value}; last checkpoint: {}",
@@ -382,12 +382,12 @@ pub fn distill(d: &Distill, opts: &DistillOptions) -> Result<DistillOutcome> {
         pb.set_message(format!("{} loss {value:.4}", d.cfg.name));
         pb.inc(1);
         if pos.step.is_multiple_of(t.checkpoint_every) || pos.step == total {
-            save(&student, &target, &state, pos)?;
             scalars.flush()?;
+            save(&student, &target, &state, pos)?;
         }
     }
-    save(&student, &target, &state, pos)?;
     scalars.flush()?;
+    save(&student, &target, &state, pos)?;
     pb.finish_and_clear();
     let flat = |m: &ViewNets| {
         checkpoint::module_tensors(m)

@@ -261,7 +261,7 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
         let cond = gather(&views.condition, idx, &device);
         let l = loss(cfg, &model, x0, cond, &view_indices(idx.len()), &mut rng)
             .with_context(|| format!("step {}", pos.step))?;
-        let value = f64::from(l.clone().into_scalar::<f32>());
+        let value = crate::run::test_loss(f64::from(l.clone().into_scalar::<f32>()), pos.step);
         if !value.is_finite() {
             bail!(
                 "step {}: loss is {value}; last checkpoint: {}",
@@ -289,12 +289,12 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
         pb.set_message(format!("{} loss {value:.4}", cfg.name));
         pb.inc(1);
         if pos.step.is_multiple_of(cfg.train.checkpoint_every) || pos.step == total {
-            save(&model, &ema, &state, pos)?;
             scalars.flush()?;
+            save(&model, &ema, &state, pos)?;
         }
     }
-    save(&model, &ema, &state, pos)?;
     scalars.flush()?;
+    save(&model, &ema, &state, pos)?;
     pb.finish_and_clear();
     let flat = |m: &ViewNets| {
         checkpoint::module_tensors(m)

@@ -22,3 +22,17 @@ pub mod optim;
 pub mod progress;
 pub mod scalars;
 pub mod seed;
+
+/// The environment variable of a test hook: `HYPERDET_TEST_NONFINITE_LOSS=N` makes the loss of
+/// optimiser step `N` (0-based) NaN in the detector, generator and distillation loops, so that
+/// tests can check what a diverged run does (it stops with a one-line error before that step
+/// changes any weight or writes any checkpoint).
+pub const NONFINITE_LOSS_ENV: &str = "HYPERDET_TEST_NONFINITE_LOSS";
+
+/// `loss`, or NaN at the step named by [`NONFINITE_LOSS_ENV`].
+pub fn test_loss(loss: f64, step: usize) -> f64 {
+    match std::env::var(NONFINITE_LOSS_ENV) {
+        Ok(v) if v.trim().parse() == Ok(step) => f64::NAN,
+        _ => loss,
+    }
+}
