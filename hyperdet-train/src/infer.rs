@@ -169,7 +169,6 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
     let root = a.data.clone().unwrap_or(det.data.root.clone());
     let choice = det.device_choice(a.device);
     let device = crate::device::open(choice)?;
-    eprintln!("device {}", crate::device::describe(choice, &device));
     // The generator is loaded as it was trained (its config's data), then pointed at the
     // dataset inferred on.
     let generator = match &a.generator {
@@ -198,6 +197,8 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
     let model = ck
         .load_module(MODEL_GROUP, init_model(&det, &device)?)?
         .valid();
+    // Said once the inputs are read, so that bad input is the one line of its error.
+    eprintln!("device {}", crate::device::describe(choice, &device));
     let mut tokens: Vec<String> = ds
         .split_keyframes(&a.split)?
         .into_iter()

@@ -254,3 +254,116 @@ fn eval_inputs() {
 fn join<'a>(cmd: &[&'a str], tail: &[&'a str]) -> Vec<&'a str> {
     [cmd, tail].concat()
 }
+
+/// `experiments/NAME.toml` pointed at the world (data root, out_dir), `extra` prepended.
+fn gen_config(w: &World, name: &str, file: &str, extra: &str) -> String {
+    let base = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../experiments/{name}.toml")),
+    )
+    .unwrap();
+    let text = format!(
+        "{extra}\n{}",
+        base.replace("root = \"data/smoke\"", &format!("root = {:?}", w.good))
+            .replace(
+                "out_dir = \"runs\"",
+                &format!("out_dir = {:?}", w.dir.join("runs"))
+            )
+    );
+    write(w, file, &text)
+}
+
+/// The generator's commands (`train-gen`, `distill`, `enhance`, `infer`) under the same
+/// contract: a missing path, an unknown config key, a malformed or binary config, a missing
+/// dataset or teacher and a corrupt checkpoint each give exit code 2 and one line.
+#[test]
+fn generator_commands() {
+    let w = world();
+    let unknown = gen_config(&w, "gen_smoke_edm", "gen_unknown.toml", "bogus_knob = 1");
+    let broken = write(&w, "gen_broken.toml", "name = \"x\"\n[views\n");
+    let good = gen_config(&w, "gen_smoke_edm", "gen_smoke_edm.toml", "");
+    let no_data = write(
+        &w,
+        "gen_no_data.toml",
+        &std::fs::read_to_string(&good).unwrap().replace(
+            &format!("root = {:?}", w.good),
+            &format!("root = {:?}", w.missing),
+        ),
+    );
+    let out = w.dir.join("enh");
+    let out = out.to_str().unwrap();
+    // train-gen and enhance take a generator config
+    for cmd in [&["train-gen"][..], &["enhance", "--out", out]] {
+        fails(&join(cmd, &[&w.missing]), &[&w.missing]);
+        fails(&join(cmd, &[&unknown]), &[&unknown, "bogus_knob"]);
+        fails(&join(cmd, &[&broken]), &[&broken]);
+        fails(&join(cmd, &[&w.garbage]), &[&w.garbage]);
+    }
+    fails(&["train-gen", &no_data], &[&w.missing]);
+    // enhance with a corrupt or missing checkpoint
+    for ck in [&w.garbage, &w.missing] {
+        fails(&["enhance", &good, "--out", out, "--checkpoint", ck], &[ck]);
+    }
+    // distill: its own config, and the teacher it names
+    let d_unknown = gen_config(&w, "distill_smoke", "d_unknown.toml", "bogus_knob = 1");
+    let d_broken = write(&w, "d_broken.toml", "name = \"x\"\n[train\n");
+    let d_no_teacher = write(
+        &w,
+        "d_no_teacher.toml",
+        &std::fs::read_to_string(gen_config(&w, "distill_smoke", "d.toml", ""))
+            .unwrap()
+            .replace("gen_smoke_edm.toml", "no_such_teacher.toml"),
+    );
+    let d_teacher_broken = write(
+        &w,
+        "d_teacher_broken.toml",
+        &std::fs::read_to_string(gen_config(&w, "distill_smoke", "d2.toml", ""))
+            .unwrap()
+            .replace("gen_smoke_edm.toml", "gen_broken.toml"),
+    );
+    fails(&["distill", &w.missing], &[&w.missing]);
+    fails(&["distill", &d_unknown], &[&d_unknown, "bogus_knob"]);
+    fails(&["distill", &d_broken], &[&d_broken]);
+    fails(&["distill", &w.garbage], &[&w.garbage]);
+    fails(&["distill", &d_no_teacher], &["no_such_teacher.toml"]);
+    fails(&["distill", &d_teacher_broken], &[&broken]);
+    // no teacher checkpoint yet: names it and the command that writes it
+    fails(
+        &["distill", &gen_config(&w, "distill_smoke", "d3.toml", "")],
+        &["checkpoint.hdck", "train-gen"],
+    );
+    // infer: the detector config, its checkpoint, the generator config
+    let det = experiment(&w, "det.toml", "");
+    let det_unknown = experiment(&w, "det_unknown.toml", "bogus_knob = 1");
+    let infer = |detector: &str, ck: &str, extra: &[&str], needles: &[&str]| {
+        let mut a = vec![
+            "infer",
+            "--detector",
+            detector,
+            "--checkpoint",
+            ck,
+            "--out",
+            out,
+        ];
+        a.extend_from_slice(extra);
+        a.extend_from_slice(&["--split", "mini_val"]);
+        fails(&a, needles);
+    };
+    infer(&w.missing, &w.garbage, &[], &[&w.missing]);
+    infer(&det_unknown, &w.garbage, &[], &[&det_unknown, "bogus_knob"]);
+    infer(&broken, &w.garbage, &[], &[&broken]);
+    infer(&w.garbage, &w.garbage, &[], &[&w.garbage]);
+    infer(&det, &w.garbage, &[], &[&w.garbage]);
+    infer(&det, &w.missing, &[], &[&w.missing]);
+    infer(
+        &det,
+        &w.garbage,
+        &["--generator", &unknown],
+        &[&unknown, "bogus_knob"],
+    );
+    infer(
+        &det,
+        &w.garbage,
+        &["--generator", &w.missing],
+        &[&w.missing],
+    );
+}

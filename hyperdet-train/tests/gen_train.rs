@@ -77,6 +77,8 @@ fn hyperdet(args: &[&str]) -> std::process::Output {
     eprintln!("$ hyperdet {}", args.join(" "));
     Command::new(env!("CARGO_BIN_EXE_hyperdet"))
         .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
         .output()
         .unwrap()
 }
@@ -87,14 +89,20 @@ fn ok(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned() + &err
 }
 
-/// Exit code 2, one `error: ` line (commands may say which device they use before it), no
-/// panic; the error line.
+/// The failure contract of `cli_errors.rs`: exit code 2 and exactly one stderr line, `error: `
+/// then the reason, with no panic text and no backtrace (`hyperdet` runs with RUST_BACKTRACE
+/// unset); the line.
+#[track_caller]
 fn fails(out: &std::process::Output) -> String {
-    assert_eq!(out.status.code(), Some(2), "{out:?}");
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!err.contains("panicked"), "{err}");
-    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error: ")).collect();
-    assert_eq!(lines.len(), 1, "{err}");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace") && !err.contains("RUST_BACKTRACE"),
+        "{err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "not one line: {err}");
+    assert!(lines[0].starts_with("error: "), "{err}");
     lines[0].to_string()
 }
 
@@ -252,6 +260,39 @@ fn enhance_writes_hyper_clouds_and_the_detector_trains_on_them() {
         "enhance", cfg, "--split", "mini_val", "--out", e,
     ]));
     assert!(again.contains("(0 sampled)"), "{again}");
+    // A keyframe's noise, and so its sample, does not depend on its batch: mini_val enhanced
+    // one keyframe a batch (the config's batch is 4) gives the same cloud, point for point.
+    let one = dir.path().join("gen_batch1.toml");
+    std::fs::write(
+        &one,
+        config_text(&root, &out, "gen", "edm", 20) + "[sample]\nbatch_size = 1\n",
+    )
+    .unwrap();
+    let enh1 = dir.path().join("enhanced_batch1");
+    ok(&hyperdet(&[
+        "enhance",
+        one.to_str().unwrap(),
+        "--split",
+        "mini_val",
+        "--out",
+        enh1.to_str().unwrap(),
+    ]));
+    let m1: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(enh1.join("manifest.json")).unwrap()).unwrap();
+    let val = m1["keyframes"].as_array().unwrap();
+    assert!(val.len() >= 2, "{m1}");
+    let mut compared = 0;
+    for t in val {
+        let t = t.as_str().unwrap();
+        let (a, _) = hyperdet_data::cloud_file::read(&enh.join(format!("{t}.hdcl"))).unwrap();
+        let (b, _) = hyperdet_data::cloud_file::read(&enh1.join(format!("{t}.hdcl"))).unwrap();
+        assert_eq!(
+            a.points, b.points,
+            "keyframe {t}: batch 4 and batch 1 differ"
+        );
+        compared += a.len();
+    }
+    assert!(compared > 0);
 
     // The detector on the hyper input.
     let det = dir.path().join("det.toml");

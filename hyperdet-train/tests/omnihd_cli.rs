@@ -278,7 +278,6 @@ fn synthetic_omnihd_world_end_to_end() {
         r,
         "--out-dir",
         runs.to_str().unwrap(),
-        "--no-eval",
     ]);
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("omnihd_smoke: 3 steps"),
@@ -331,6 +330,22 @@ fn synthetic_omnihd_world_end_to_end() {
     assert_eq!(tp.len(), 4, "{e}");
     let tp_score: f64 = tp.values().map(|v| v.as_f64().unwrap()).sum();
     assert!((ods - (4.0 * m + tp_score) / 8.0).abs() < 1e-9, "{e}");
+    // `detect` + `eval --protocol omnihd` on the final checkpoint gives what `train-det`'s own
+    // evaluation at the end of the run wrote: the same submission and the same metrics.
+    let trained: Value =
+        serde_json::from_slice(&std::fs::read(runs.join("omnihd_smoke/metrics_val.json")).unwrap())
+            .unwrap();
+    assert_eq!(trained["mean_ap"].as_f64(), Some(m), "{trained}");
+    assert_eq!(trained["score"].as_f64(), Some(ods), "{trained}");
+    assert_eq!(trained["tp_scores"], e["tp_scores"]);
+    assert_eq!(trained["label_aps"], e["label_aps"]);
+    let own: Value =
+        serde_json::from_slice(&std::fs::read(runs.join("omnihd_smoke/results_val.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        own["results"], p["results"],
+        "train-det's and detect's boxes differ"
+    );
 }
 
 /// The OmniHD experiment configs parse, train the four OmniHD classes, evaluate with the OmniHD

@@ -159,6 +159,45 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
         std::fs::read_to_string(run.join("tables/tables.md")).unwrap(),
         first
     );
+    // A stage whose record has another key, then one whose record does not parse: that stage
+    // alone reruns, with a line saying why, and the tables come out the same.
+    let quality = std::fs::read_dir(work.join("stages"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("quality-")
+        })
+        .unwrap();
+    let record = quality.join("done.json");
+    let tables_json =
+        |n: &str| std::fs::read(run.join("tables").join(format!("{n}.json"))).unwrap();
+    let before: Vec<Vec<u8>> = ["table1", "table2", "table3"].map(tables_json).to_vec();
+    let mut r = json(&record);
+    r["key"] = Value::String("another key".into());
+    std::fs::write(&record, r.to_string()).unwrap();
+    let err = ok(&reproduce(&exp, &work));
+    assert!(
+        err.contains("(its record has another key: reruns)"),
+        "{err}"
+    );
+    assert!(err.contains("1 of 21 stages ran, 20 cached"), "{err}");
+    std::fs::write(&record, "{\"key\": ").unwrap();
+    let err = ok(&reproduce(&exp, &work));
+    assert!(
+        err.contains(&format!("(its record {} is corrupt (", record.display()))
+            && err.contains("): reruns)"),
+        "{err}"
+    );
+    assert!(err.contains("1 of 21 stages ran, 20 cached"), "{err}");
+    let after: Vec<Vec<u8>> = ["table1", "table2", "table3"].map(tables_json).to_vec();
+    assert!(before == after, "tables differ after the reruns");
+    assert_eq!(
+        json(&record)["key"],
+        json(&quality.join("stage.json"))["key"]
+    );
     // The plan says so too, and `hyperdet tables` re-renders the same Markdown.
     let o = hyperdet()
         .args(["reproduce", "--dry-run", "--work-dir"])
@@ -321,6 +360,79 @@ fn a_killed_run_resumes_and_ends_with_the_tables_of_an_uninterrupted_one() {
         err.contains(" stages ran, ") && err.contains("run summary: 0 of"),
         "{err}"
     );
+
+    // Two runs on one work directory at once: the second starts while the first is inside a
+    // generator's training, waits for that stage (saying so), skips what the first finished
+    // meanwhile, and the two share the rest; every stage runs once, and the tables are the
+    // uninterrupted run's.
+    let shared = d.path().join("shared");
+    let spawn = || {
+        hyperdet()
+            .arg("reproduce")
+            .arg(&exp)
+            .arg("--work-dir")
+            .arg(&shared)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let first = spawn();
+    let t0 = Instant::now();
+    while !std::fs::read_dir(shared.join("stages")).is_ok_and(|rd| {
+        rd.filter_map(|e| e.ok().map(|e| e.path())).any(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("train-gen-")
+                && p.join("model/checkpoint.hdck").exists()
+                && !p.join("done.json").exists()
+        })
+    }) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(900),
+            "no generator training"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let second = spawn();
+    let (a, b) = (
+        first.wait_with_output().unwrap(),
+        second.wait_with_output().unwrap(),
+    );
+    let (ea, eb) = (ok(&a), ok(&b));
+    assert!(
+        eb.contains("is being run by process ") && eb.contains("waiting for it"),
+        "the second run did not wait: {eb}"
+    );
+    assert!(
+        eb.contains("was finished by the other run: not run again"),
+        "{eb}"
+    );
+    let all = ea.clone() + &eb;
+    // "experiment smoke (PATH): N stages, ..."
+    let stages: usize = ea
+        .lines()
+        .find(|l| l.starts_with("experiment "))
+        .and_then(|l| {
+            l.split(" stages, ")
+                .next()?
+                .rsplit(' ')
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap();
+    let runs =
+        all.matches(" done in ").count() - all.matches("was finished by the other run").count();
+    assert_eq!(runs, stages, "each stage runs once: {ea}\n{eb}");
+    for t in ["table1", "table2", "table3"] {
+        let a =
+            std::fs::read_to_string(clean.join("smoke/tables").join(format!("{t}.json"))).unwrap();
+        let b =
+            std::fs::read_to_string(shared.join("smoke/tables").join(format!("{t}.json"))).unwrap();
+        assert_eq!(a, b, "{t} differs after two runs on one work directory");
+    }
 }
 
 /// Exit code 2 and one `error: ` line naming every needle.

@@ -202,7 +202,6 @@ pub fn enhance_main(a: &EnhanceArgs) -> Result<()> {
     }
     let choice = DeviceChoice::resolve(a.device, crate::device::config_device(&a.config)?);
     let device = crate::device::open(choice)?;
-    eprintln!("device {}", crate::device::describe(choice, &device));
     let g = Generator::load(
         &a.config,
         a.checkpoint.as_deref(),
@@ -210,6 +209,8 @@ pub fn enhance_main(a: &EnhanceArgs) -> Result<()> {
         a.out_dir.as_deref(),
         &device,
     )?;
+    // Said once the config and checkpoint are read, so that bad input is one line.
+    eprintln!("device {}", crate::device::describe(choice, &device));
     let sweep = enhance::threshold_sweep(&g.cfg.recovery, &a.sweep_thresholds, a.sweep_filling);
     let t0 = Instant::now();
     let r = enhance(
