@@ -77,8 +77,30 @@ fn hyperdet(args: &[&str]) -> std::process::Output {
     eprintln!("$ hyperdet {}", args.join(" "));
     Command::new(env!("CARGO_BIN_EXE_hyperdet"))
         .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
         .output()
         .unwrap()
+}
+
+/// As [`fails`], but `train-det` may say its device before it reads its data (a line before
+/// the error; not yet moved after the input checks as in `enhance` and `infer`).
+#[track_caller]
+fn fails_after_device(out: &std::process::Output) -> String {
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace"),
+        "{err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    let error = lines.last().copied().unwrap_or_default();
+    assert!(error.starts_with("error: "), "{err}");
+    assert!(
+        lines.len() == 1 || (lines.len() == 2 && lines[0].starts_with("device ")),
+        "{err}"
+    );
+    error.to_string()
 }
 
 fn ok(out: &std::process::Output) -> String {
@@ -87,14 +109,20 @@ fn ok(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned() + &err
 }
 
-/// Exit code 2, one `error: ` line (commands may say which device they use before it), no
-/// panic; the error line.
+/// The failure contract of `cli_errors.rs`: exit code 2 and exactly one stderr line, `error: `
+/// then the reason, with no panic text and no backtrace (`hyperdet` runs with RUST_BACKTRACE
+/// unset); the line.
+#[track_caller]
 fn fails(out: &std::process::Output) -> String {
-    assert_eq!(out.status.code(), Some(2), "{out:?}");
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!err.contains("panicked"), "{err}");
-    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error: ")).collect();
-    assert_eq!(lines.len(), 1, "{err}");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace") && !err.contains("RUST_BACKTRACE"),
+        "{err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "not one line: {err}");
+    assert!(lines[0].starts_with("error: "), "{err}");
     lines[0].to_string()
 }
 
@@ -252,6 +280,39 @@ fn enhance_writes_hyper_clouds_and_the_detector_trains_on_them() {
         "enhance", cfg, "--split", "mini_val", "--out", e,
     ]));
     assert!(again.contains("(0 sampled)"), "{again}");
+    // A keyframe's noise, and so its sample, does not depend on its batch: mini_val enhanced
+    // one keyframe a batch (the config's batch is 4) gives the same cloud, point for point.
+    let one = dir.path().join("gen_batch1.toml");
+    std::fs::write(
+        &one,
+        config_text(&root, &out, "gen", "edm", 20) + "[sample]\nbatch_size = 1\n",
+    )
+    .unwrap();
+    let enh1 = dir.path().join("enhanced_batch1");
+    ok(&hyperdet(&[
+        "enhance",
+        one.to_str().unwrap(),
+        "--split",
+        "mini_val",
+        "--out",
+        enh1.to_str().unwrap(),
+    ]));
+    let m1: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(enh1.join("manifest.json")).unwrap()).unwrap();
+    let val = m1["keyframes"].as_array().unwrap();
+    assert!(val.len() >= 2, "{m1}");
+    let mut compared = 0;
+    for t in val {
+        let t = t.as_str().unwrap();
+        let (a, _) = hyperdet_data::cloud_file::read(&enh.join(format!("{t}.hdcl"))).unwrap();
+        let (b, _) = hyperdet_data::cloud_file::read(&enh1.join(format!("{t}.hdcl"))).unwrap();
+        assert_eq!(
+            a.points, b.points,
+            "keyframe {t}: batch 4 and batch 1 differ"
+        );
+        compared += a.len();
+    }
+    assert!(compared > 0);
 
     // The detector on the hyper input.
     let det = dir.path().join("det.toml");
@@ -287,16 +348,16 @@ lr = 3e-3
     // Errors: hyper input without the cache; a cache of other refinement parameters.
     let no_cache = det_text.replace(&format!("enhanced = {enh:?}\n"), "");
     std::fs::write(&det, no_cache).unwrap();
-    let m = fails(&hyperdet(&["train-det", det.to_str().unwrap()]));
+    let m = fails_after_device(&hyperdet(&["train-det", det.to_str().unwrap()]));
     assert!(m.contains("data.enhanced"), "{m}");
     let other = format!("{det_text}[data.refine]\nwindow_s = 0.2\n");
     std::fs::write(&det, other).unwrap();
-    let m = fails(&hyperdet(&["train-det", det.to_str().unwrap()]));
+    let m = fails_after_device(&hyperdet(&["train-det", det.to_str().unwrap()]));
     assert!(m.contains("enhanced") && m.contains("refine"), "{m}");
     // The refinement cache is not an enhanced cache.
     let wrong = det_text.replace(&format!("{enh:?}"), &format!("{refined:?}"));
     std::fs::write(&det, wrong).unwrap();
-    let m = fails(&hyperdet(&["train-det", det.to_str().unwrap()]));
+    let m = fails_after_device(&hyperdet(&["train-det", det.to_str().unwrap()]));
     assert!(m.contains(refined.to_str().unwrap()), "{m}");
 }
 

@@ -278,7 +278,6 @@ fn synthetic_omnihd_world_end_to_end() {
         r,
         "--out-dir",
         runs.to_str().unwrap(),
-        "--no-eval",
     ]);
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("omnihd_smoke: 3 steps"),
@@ -331,6 +330,27 @@ fn synthetic_omnihd_world_end_to_end() {
     assert_eq!(tp.len(), 4, "{e}");
     let tp_score: f64 = tp.values().map(|v| v.as_f64().unwrap()).sum();
     assert!((ods - (4.0 * m + tp_score) / 8.0).abs() < 1e-9, "{e}");
+    // `detect` + `eval --protocol omnihd` on the final checkpoint gives what `train-det`'s own
+    // evaluation at the end of the run wrote: the same submission and the same metrics.
+    let trained: Value =
+        serde_json::from_slice(&std::fs::read(runs.join("omnihd_smoke/metrics_val.json")).unwrap())
+            .unwrap();
+    // Within 1e-12, not bit for bit: `eval` prints its summary after parsing it back with
+    // serde_json, whose default float parser can move the last bit (0.011679823156822785 was
+    // printed as 0.01167982315682274).
+    let near = |a: &Value, b: &Value| (a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-12;
+    assert!(near(&trained["mean_ap"], &e["mean_ap"]), "{trained}");
+    assert!(near(&trained["score"], &e["score"]), "{trained}");
+    for k in ["trans_err", "scale_err", "orient_err", "vel_err"] {
+        assert!(near(&trained["tp_scores"][k], &e["tp_scores"][k]), "{k}");
+    }
+    let own: Value =
+        serde_json::from_slice(&std::fs::read(runs.join("omnihd_smoke/results_val.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        own["results"], p["results"],
+        "train-det's and detect's boxes differ"
+    );
 }
 
 /// The OmniHD experiment configs parse, train the four OmniHD classes, evaluate with the OmniHD
