@@ -245,9 +245,6 @@ pub fn distill(d: &Distill, opts: &DistillOptions) -> Result<DistillOutcome> {
     // The device first: a backend this binary lacks is refused before anything is read.
     let choice = crate::device::DeviceChoice::resolve(opts.device, d.cfg.device.or(tcfg.device));
     let plain = crate::device::open(choice)?;
-    if !opts.quiet {
-        eprintln!("device {}", crate::device::describe(choice, &plain));
-    }
     if !d.teacher_checkpoint.exists() {
         bail!(
             "teacher checkpoint {} does not exist (train the teacher first: hyperdet train-gen <TEACHER_CONFIG>)",
@@ -256,6 +253,10 @@ pub fn distill(d: &Distill, opts: &DistillOptions) -> Result<DistillOutcome> {
     }
     let ds = Dataset::open(&tcfg.data.root)
         .with_context(|| format!("opening dataset {}", tcfg.data.root.display()))?;
+    // Said once the inputs are read, so that bad input is the one line of its error.
+    if !opts.quiet {
+        eprintln!("device {}", crate::device::describe(choice, &plain));
+    }
     let run = d.run_dir();
     std::fs::create_dir_all(&run).with_context(|| format!("creating {}", run.display()))?;
     hyperdet_data::atomic::write_atomic(

@@ -171,11 +171,12 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
     // The device first: a backend this binary lacks is refused before anything is read.
     let choice = DeviceChoice::resolve(opts.device, cfg.device);
     let plain = crate::device::open(choice)?;
+    let ds = Dataset::open(&cfg.data.root)
+        .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
+    // Said once the inputs are read, so that bad input is the one line of its error.
     if !opts.quiet {
         eprintln!("device {}", crate::device::describe(choice, &plain));
     }
-    let ds = Dataset::open(&cfg.data.root)
-        .with_context(|| format!("opening dataset {}", cfg.data.root.display()))?;
     let run = cfg.run_dir();
     std::fs::create_dir_all(&run).with_context(|| format!("creating {}", run.display()))?;
     hyperdet_data::atomic::write_atomic(
