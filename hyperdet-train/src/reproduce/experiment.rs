@@ -185,6 +185,9 @@ pub struct ExperimentFile {
     /// `--device` wins. Not part of any stage's key.
     #[serde(default)]
     pub device: Option<crate::device::DeviceChoice>,
+    /// Resources of the jobs of `--executor slurm` (docs/reproduce.md); not part of any key.
+    #[serde(default)]
+    pub slurm: Option<super::slurm::SlurmSection>,
 }
 
 fn default_work() -> PathBuf {
@@ -382,6 +385,9 @@ impl Experiment {
     fn check(&self) -> Result<()> {
         let f = &self.file;
         crate::det::config::check_name(&f.name)?;
+        if let Some(s) = &f.slurm {
+            s.check()?;
+        }
         f.refine
             .check()
             .map_err(|e| anyhow::anyhow!("refine: {e}"))?;

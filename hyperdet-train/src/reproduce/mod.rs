@@ -13,6 +13,7 @@ pub mod exec;
 pub mod experiment;
 pub mod figures_out;
 pub mod plan;
+pub mod slurm;
 pub mod tables;
 
 use anyhow::{Context, Result, bail};
@@ -41,6 +42,24 @@ pub struct ReproduceArgs {
     /// `device`, else cpu).
     #[arg(long, value_enum)]
     pub device: Option<crate::device::DeviceChoice>,
+    /// Where the stages run: `local` (here, one after another) or `slurm` (one `sbatch` job
+    /// per stage not done, dependent on its inputs' jobs, and a last job for the tables).
+    #[arg(long, value_enum, default_value_t = Executor::Local)]
+    pub executor: Executor,
+    /// With `--executor slurm`: follow the queue (a line per stage change) until the tables
+    /// are written.
+    #[arg(long)]
+    pub wait: bool,
+    /// Inside a Slurm job: run this one stage (its directory name) or `tables`.
+    #[arg(long, hide = true)]
+    pub slurm_job: Option<String>,
+}
+
+/// Where `reproduce` runs the stages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Executor {
+    Local,
+    Slurm,
 }
 
 /// The experiment's own directory (plan, tables, figures).
@@ -84,6 +103,12 @@ pub fn render_plan(p: &Planner) -> String {
 }
 
 pub fn reproduce_main(a: &ReproduceArgs) -> Result<()> {
+    if a.executor == Executor::Slurm || a.slurm_job.is_some() {
+        return slurm::main(a);
+    }
+    if a.wait {
+        bail!("--wait goes with --executor slurm (the local executor always waits)");
+    }
     let (e, p, rec) = plan_of(a)?;
     // The device first: a backend this binary lacks is refused before any stage runs.
     let device = crate::device::DeviceChoice::resolve(a.device, e.file.device);
@@ -98,6 +123,11 @@ pub fn reproduce_main(a: &ReproduceArgs) -> Result<()> {
     );
     eprint!("{}", render_plan(&p));
     if a.dry_run {
+        // Stages submitted to Slurm earlier: where their jobs stand.
+        let run = run_dir(&p.work, &e.file.name);
+        if let Some(states) = slurm::tables_report(&p.work, &run, &rec)? {
+            eprint!("slurm jobs:\n{states}");
+        }
         return Ok(());
     }
     // The plan first, so that `hyperdet tables` shows a run's finished rows while it runs (or
@@ -215,6 +245,9 @@ pub fn tables_main(a: &TablesArgs) -> Result<()> {
             work_dir: a.work_dir.clone(),
             no_figures: true,
             device: None,
+            executor: Executor::Local,
+            wait: false,
+            slurm_job: None,
         })?;
         let out = run_dir(&p.work, &e.file.name);
         (p.work.clone(), rec, out)
@@ -234,6 +267,9 @@ pub fn tables_main(a: &TablesArgs) -> Result<()> {
     let tables = tables::build_all(&work, &rec)?;
     let md = tables::write_all(&out.join("tables"), &tables)?;
     println!("{md}");
+    if let Some(states) = slurm::tables_report(&work, &out, &rec)? {
+        eprint!("{states}");
+    }
     let pending = tables::pending_rows(&tables);
     if pending > 0 {
         eprintln!(
