@@ -522,7 +522,7 @@ fn an_experiment_through_slurm_gives_the_local_tables_and_resumes_a_cancelled_jo
     assert_eq!(
         compared,
         [
-            "sweep-1-recovery_threshold.json",
+            "sweep-1-recovery-threshold.json",
             "table1.json",
             "table2.json",
             "table3.json"
