@@ -214,7 +214,7 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
         err.contains("(its record has another key: reruns)"),
         "{err}"
     );
-    assert!(err.contains("1 of 21 stages ran, 20 cached"), "{err}");
+    assert!(err.contains("1 of 25 stages ran, 24 cached"), "{err}");
     std::fs::write(&record, "{\"key\": ").unwrap();
     let err = ok(&reproduce(&exp, &work));
     assert!(
@@ -222,7 +222,7 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
             && err.contains("): reruns)"),
         "{err}"
     );
-    assert!(err.contains("1 of 21 stages ran, 20 cached"), "{err}");
+    assert!(err.contains("1 of 25 stages ran, 24 cached"), "{err}");
     let after: Vec<Vec<u8>> = ["table1", "table2", "table3"].map(tables_json).to_vec();
     assert!(before == after, "tables differ after the reruns");
     assert_eq!(
@@ -299,9 +299,14 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
 }
 
 /// A small experiment: the smoke settings with short training (40 generator, 30 student steps,
-/// 3 detector epochs) and two Table 1 rows.
+/// 3 detector epochs) and two Table 1 rows of one seed each.
 fn small_experiment(dir: &Path) -> PathBuf {
     let text = std::fs::read_to_string(repo().join("experiments/smoke.toml")).unwrap();
+    let text: String = text
+        .lines()
+        .filter(|l| !l.starts_with("seeds = ") && !l.starts_with("seeded_"))
+        .map(|l| format!("{l}\n"))
+        .collect();
     let text = text
         .replace("steps = 200\n", "steps = 40\n")
         .replace("steps = 100\n", "steps = 30\n")

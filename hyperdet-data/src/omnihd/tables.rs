@@ -28,10 +28,9 @@ pub fn python_int(v: &serde_json::Value) -> Result<i64, String> {
             } else {
                 let f = n.as_f64().ok_or_else(range)?;
                 let t = f.trunc();
-                if t.is_finite()
-                    && t >= -9.223_372_036_854_775_808e18
-                    && t < 9.223_372_036_854_775_808e18
-                {
+                // [-2^63, 2^63): both ends exact in f64.
+                let min = i64::MIN as f64;
+                if t.is_finite() && (min..-min).contains(&t) {
                     Ok(t as i64)
                 } else {
                     Err(range())
