@@ -538,8 +538,9 @@ fn bad_experiments_and_run_directories_are_one_line_errors() {
         &[os("tables"), bad.clone().into_os_string()],
         &["parsing", "plan.json"],
     );
-    // A plan whose stages never finished: not an error; the Table 1 row says pending, Table 2
-    // waits, and stderr says how many rows are pending and what resumes them.
+    // A plan whose stages never finished (written before rows had seeds: a row is a
+    // `[detector, input, stage]` triple, read as one seed): not an error; the Table 1 row says
+    // pending, Table 2 waits, and stderr says how many rows are pending and what resumes them.
     std::fs::write(
         bad.join("plan.json"),
         r#"{"experiment":"x","source":"x.toml","stages":[],"base":{"table1":[["voxelnext","refined","train-det-0"]],"table2":"quality-0"},"sweeps":[],"render":null}"#,
@@ -555,7 +556,8 @@ fn bad_experiments_and_run_directories_are_one_line_errors() {
     );
     assert!(o.status.success(), "{err}");
     assert!(
-        out.contains("| voxelnext | refined | pending | pending |") && !out.contains("Table 2"),
+        out.contains("| voxelnext | refined | 1 | pending |  | pending |")
+            && !out.contains("Table 2"),
         "{out}"
     );
     assert!(
