@@ -196,10 +196,12 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
         .unwrap()
         .map(|e| e.unwrap().path())
         .find(|p| {
-            p.file_name()
-                .unwrap()
-                .to_string_lossy()
-                .starts_with("quality-")
+            // Stage directories, not their lock files beside them (`<stage>.lock`).
+            p.is_dir()
+                && p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("quality-")
         })
         .unwrap();
     let record = quality.join("done.json");
@@ -250,10 +252,12 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
         .unwrap()
         .map(|e| e.unwrap().path())
         .find(|p| {
-            p.file_name()
-                .unwrap()
-                .to_string_lossy()
-                .starts_with("dataset-")
+            // Stage directories, not their lock files beside them (`<stage>.lock`).
+            p.is_dir()
+                && p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("dataset-")
         })
         .unwrap()
         .join("data");

@@ -311,10 +311,12 @@ fn stage_of(work: &Path, kind: &str) -> PathBuf {
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| {
-            p.file_name()
-                .unwrap()
-                .to_string_lossy()
-                .starts_with(&format!("{kind}-"))
+            // Stage directories, not their lock files beside them (`<stage>.lock`).
+            p.is_dir()
+                && p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with(&format!("{kind}-"))
         })
         .collect();
     assert_eq!(v.len(), 1, "{kind}: {v:?}");
