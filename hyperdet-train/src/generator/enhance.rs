@@ -132,18 +132,7 @@ impl Generator {
             }
             let d = Distill::load(path, data, out_dir)?;
             let net = d.load_student(device)?;
-            return Ok(Self {
-                name: d.cfg.name.clone(),
-                run_dir: d.run_dir(),
-                sampler: Sampler::Student {
-                    cm: d.consistency(),
-                    taus: d.cfg.sample.taus.clone(),
-                },
-                checkpoint: d.checkpoint(),
-                cfg: d.teacher,
-                net,
-                device: device.clone(),
-            });
+            return Ok(Self::student(d, net, device));
         }
         let mut cfg = GenConfig::load(path)?;
         if let Some(d) = data {
@@ -162,15 +151,36 @@ impl Generator {
             );
         }
         let net = load_sampler(&cfg, &ck, device)?;
-        Ok(Self {
+        Ok(Self::teacher(cfg, net, ck, device))
+    }
+
+    /// A distillation run's one-step student with the network `net`.
+    fn student(d: Distill, net: ViewNets, device: &Device) -> Self {
+        Self {
+            name: d.cfg.name.clone(),
+            run_dir: d.run_dir(),
+            sampler: Sampler::Student {
+                cm: d.consistency(),
+                taus: d.cfg.sample.taus.clone(),
+            },
+            checkpoint: d.checkpoint(),
+            cfg: d.teacher,
+            net,
+            device: device.clone(),
+        }
+    }
+
+    /// A `train-gen` config's own sampler with the network `net` (its weights from `checkpoint`).
+    fn teacher(cfg: GenConfig, net: ViewNets, checkpoint: PathBuf, device: &Device) -> Self {
+        Self {
             name: cfg.name.clone(),
             run_dir: cfg.run_dir(),
             cfg,
             net,
             sampler: Sampler::Teacher,
-            checkpoint: ck,
+            checkpoint,
             device: device.clone(),
-        })
+        }
     }
 
     /// The generator of a config with freshly initialised weights (its `train.seed`), for
@@ -182,30 +192,12 @@ impl Generator {
         if DistillConfig::is_distill(&text) {
             let d = Distill::load(path, None, None)?;
             let net = init_net(&d.teacher, device)?.valid();
-            return Ok(Self {
-                name: d.cfg.name.clone(),
-                run_dir: d.run_dir(),
-                sampler: Sampler::Student {
-                    cm: d.consistency(),
-                    taus: d.cfg.sample.taus.clone(),
-                },
-                checkpoint: d.checkpoint(),
-                cfg: d.teacher,
-                net,
-                device: device.clone(),
-            });
+            return Ok(Self::student(d, net, device));
         }
         let cfg = GenConfig::load(path)?;
         let net = init_net(&cfg, device)?.valid();
-        Ok(Self {
-            name: cfg.name.clone(),
-            run_dir: cfg.run_dir(),
-            checkpoint: checkpoint_path(&cfg.run_dir()),
-            cfg,
-            net,
-            sampler: Sampler::Teacher,
-            device: device.clone(),
-        })
+        let ck = checkpoint_path(&cfg.run_dir());
+        Ok(Self::teacher(cfg, net, ck, device))
     }
 
     /// `edm`, `flow` or `consistency`.
