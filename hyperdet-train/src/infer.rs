@@ -157,12 +157,6 @@ pub fn infer_main(a: &InferArgs) -> Result<()> {
         print!("{}", render(&report));
     }
     if a.eval {
-        if a.untrained && a.eval {
-            bail!("--untrained gives boxes of untrained weights: --eval would score nothing real");
-        }
-        if a.untrained && a.checkpoint.is_some() {
-            bail!("--untrained starts from initial weights: drop --checkpoint (or --untrained)");
-        }
         let det = ExperimentConfig::load(&a.detector)?;
         let root = a.data.clone().unwrap_or(det.data.root.clone());
         let ds = Dataset::open(&root)?;
@@ -174,6 +168,12 @@ pub fn infer_main(a: &InferArgs) -> Result<()> {
 
 /// Runs the pipeline; the submission and the latency report.
 pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
+    if a.untrained && a.eval {
+        bail!("--untrained gives boxes of untrained weights: --eval would score nothing real");
+    }
+    if a.untrained && a.checkpoint.is_some() {
+        bail!("--untrained starts from initial weights: drop --checkpoint (or --untrained)");
+    }
     let period = match a.period_ms {
         Some(p) if !(p.is_finite() && p > 0.0 && p <= 3.6e6) => {
             bail!("--period-ms {p}: must be a positive number of milliseconds (at most an hour)")

@@ -366,4 +366,18 @@ fn generator_commands() {
         &["--generator", &w.missing],
         &[&w.missing],
     );
+    // --untrained starts from initial weights: a checkpoint beside it, or --eval, is refused
+    // before anything is read.
+    infer(
+        &det,
+        &w.garbage,
+        &["--untrained"],
+        &["--untrained", "--checkpoint"],
+    );
+    infer(
+        &det,
+        &w.garbage,
+        &["--untrained", "--eval"],
+        &["--untrained", "--eval"],
+    );
 }
