@@ -332,6 +332,9 @@ pub fn enhance(g: &Generator, opts: &EnhanceOptions) -> Result<EnhanceReport> {
             cfg.data.root.display()
         );
     }
+    // What a killed run was writing when it died.
+    hyperdet_data::atomic::remove_stale_temps(&opts.out)
+        .with_context(|| format!("clearing temporary files in {}", opts.out.display()))?;
     let (mut cache, previous) = EnhancedCache::create(&opts.out, &key, Some(&opts.split), &tokens)?;
     if let Previous::Replaced(why) = &previous {
         eprintln!("{}: {why}; rebuilding every entry", opts.out.display());

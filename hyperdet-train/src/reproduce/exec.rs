@@ -77,6 +77,9 @@ pub fn run(s: &Stage, device: DeviceChoice) -> Result<Json> {
         return read_result(&s.dir);
     }
     std::fs::create_dir_all(&s.dir).with_context(|| format!("creating {}", s.dir.display()))?;
+    // What a killed run of this stage was writing when it died.
+    hyperdet_data::atomic::remove_stale_temps(&s.dir)
+        .with_context(|| format!("clearing temporary files in {}", s.dir.display()))?;
     write_atomic(
         &s.dir.join("stage.json"),
         serde_json::to_string_pretty(&json!({ "label": s.label, "key": s.key }))?.as_bytes(),

@@ -355,8 +355,13 @@ impl Checkpoint {
 }
 
 /// The checkpoint a run resumes from: `None` when `resume` is off or there is none yet; an
-/// error when it is unreadable or was written under another config.
+/// error when it is unreadable or was written under another config. The temporary files a
+/// killed run left in the checkpoint's directory go first.
 pub fn resume(path: &Path, config: &serde_json::Value, resume: bool) -> Result<Option<Checkpoint>> {
+    if let Some(dir) = path.parent() {
+        hyperdet_data::atomic::remove_stale_temps(dir)
+            .with_context(|| format!("clearing temporary files in {}", dir.display()))?;
+    }
     if !resume || !path.exists() {
         return Ok(None);
     }
