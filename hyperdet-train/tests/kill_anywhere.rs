@@ -6,12 +6,15 @@
 //!
 //! Two kinds of instant, alternating: a uniform random instant of the uninterrupted run's
 //! duration, and the first file write (a temporary file of `hyperdet_data::atomic` appearing)
-//! after such an instant. For the second kind every write of the killed run pauses 40 ms after
-//! its first half (`HYPERDET_TEST_WRITE_DELAY_MS`), and the test checks that the temporary file
-//! is still there after the kill, i.e. that the kill landed inside the write.
+//! after such an instant. For the second kind every write of the killed run pauses 100 ms after
+//! its first half (`HYPERDET_TEST_WRITE_DELAY_MS`), and the kill counts as inside a write only
+//! when the temporary file is still there after it (else it came just after one).
 //!
-//! `HYPERDET_KILL_SEED` (default: per test) and `HYPERDET_KILLS` (default 3 per command) vary the
-//! schedule; `docs/reliability.md` has a soak of 50+ kills run that way.
+//! An instant is drawn from what is left of the work; where the machine's load still lets a run
+//! end before its kill, that run's files are checked like a last run's and the chain of kills
+//! starts again from nothing. `HYPERDET_KILL_SEED` (default: per test) and `HYPERDET_KILLS`
+//! (default 3 per command) vary the schedule; `docs/reliability.md` has a soak of 50+ kills run
+//! that way.
 
 use std::ffi::{OsStr, OsString};
 use std::path::{Path, PathBuf};
@@ -20,7 +23,7 @@ use std::time::{Duration, Instant};
 
 /// Every run of these tests uses this many threads (the byte-identity holds per thread count).
 const THREADS: &str = "2";
-const WRITE_DELAY_MS: &str = "40";
+const WRITE_DELAY_MS: &str = "100";
 
 fn hyperdet(args: &[OsString]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_hyperdet"));
@@ -83,14 +86,28 @@ fn files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-/// A temporary file of `hyperdet_data::atomic::write_atomic` written by process `pid`, below `dir`.
+/// A temporary file of `hyperdet_data::atomic::write_atomic` written by process `pid`, below
+/// `dir` (relative to it); the walk stops at the first.
 fn temp_of(dir: &Path, pid: u32) -> Option<PathBuf> {
-    files(dir).into_iter().find(|p| {
-        p.file_name()
-            .and_then(OsStr::to_str)
-            .and_then(hyperdet_data::atomic::temp_writer)
-            == Some(pid)
-    })
+    fn walk(base: &Path, dir: &Path, pid: u32) -> Option<PathBuf> {
+        for e in std::fs::read_dir(dir).ok()?.flatten() {
+            let p = e.path();
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                if let Some(f) = walk(base, &p, pid) {
+                    return Some(f);
+                }
+            } else if e
+                .file_name()
+                .to_str()
+                .and_then(hyperdet_data::atomic::temp_writer)
+                == Some(pid)
+            {
+                return Some(p.strip_prefix(base).unwrap().to_path_buf());
+            }
+        }
+        None
+    }
+    walk(dir, dir, pid)
 }
 
 /// What ended a killed run.
@@ -105,8 +122,14 @@ enum Kill {
 }
 
 /// Starts `args` and kills it after `after`, at once (`inside_write` false) or at its first
-/// file write after that (true). `watch` is where its files go.
-fn one_kill(args: &[OsString], watch: &Path, after: Duration, inside_write: bool) -> Kill {
+/// file write after that (true); what ended it and how long it ran. `watch` is where its files
+/// go.
+fn one_kill(
+    args: &[OsString],
+    watch: &Path,
+    after: Duration,
+    inside_write: bool,
+) -> (Kill, Duration) {
     let mut cmd = hyperdet(args);
     cmd.stdout(Stdio::null()).stderr(Stdio::null());
     if inside_write {
@@ -118,7 +141,7 @@ fn one_kill(args: &[OsString], watch: &Path, after: Duration, inside_write: bool
     while t0.elapsed() < after {
         if let Some(s) = child.try_wait().unwrap() {
             assert!(s.success(), "{args:?} failed on its own: {s}");
-            return Kill::Finished;
+            return (Kill::Finished, t0.elapsed());
         }
         std::thread::sleep(Duration::from_millis(2));
     }
@@ -128,16 +151,18 @@ fn one_kill(args: &[OsString], watch: &Path, after: Duration, inside_write: bool
             if let Some(tmp) = temp_of(watch, pid) {
                 child.kill().unwrap(); // SIGKILL
                 child.wait().unwrap();
-                assert!(
-                    watch.join(&tmp).exists(),
-                    "the kill missed the write of {}",
-                    tmp.display()
-                );
-                return Kill::InsideWrite;
+                // Renamed between the look and the kill: the kill came just after the write.
+                let inside = watch.join(&tmp).exists();
+                let k = if inside {
+                    Kill::InsideWrite
+                } else {
+                    Kill::Instant
+                };
+                return (k, t0.elapsed());
             }
             if let Some(s) = child.try_wait().unwrap() {
                 assert!(s.success(), "{args:?} failed on its own: {s}");
-                return Kill::Finished;
+                return (Kill::Finished, t0.elapsed());
             }
             assert!(Instant::now() < deadline, "{args:?}: no write in 600 s");
             std::thread::sleep(Duration::from_millis(1));
@@ -145,17 +170,19 @@ fn one_kill(args: &[OsString], watch: &Path, after: Duration, inside_write: bool
     }
     child.kill().unwrap();
     let s = child.wait().unwrap();
-    if s.success() {
+    let k = if s.success() {
         Kill::Finished
     } else {
         Kill::Instant
-    }
+    };
+    (k, t0.elapsed())
 }
 
 /// Runs `args` uninterrupted (its files under `out`, moved to `reference`), then killed at
-/// `kills` seeded instants, rerun after each, then to its end; `compared` (paths relative to
-/// `out`, or directories whose every file is compared) must then hold the same bytes as the
-/// uninterrupted run's. Returns the kills' outcomes.
+/// `kills` seeded instants, rerun after each; `compared` (paths relative to `out`, or
+/// directories whose every file is compared) must hold the uninterrupted run's bytes whenever a
+/// run ends by itself: after the last kill (run to its end then), and wherever a run ended before
+/// its kill could land, after which the chain starts again from nothing. Returns the outcomes.
 fn killed_anywhere(
     name: &str,
     seed: u64,
@@ -164,7 +191,7 @@ fn killed_anywhere(
     reference: &Path,
     compared: &[&str],
 ) -> Vec<Kill> {
-    let (_, straight) = run_to_end(args);
+    let (_, mut straight) = run_to_end(args);
     std::fs::rename(out, reference).unwrap();
 
     let seed = env_u64("HYPERDET_KILL_SEED").unwrap_or(seed);
@@ -172,17 +199,33 @@ fn killed_anywhere(
     let mut rng = Rng(seed);
     let mut outcomes = Vec::new();
     // What is left of the work, at most: each killed run may have done (and kept) at most as
-    // much as its time before the kill, so drawing the instant from what is left keeps every
-    // kill before the end (a resumed run also starts up again, which only leaves more).
+    // much as its time before the kill, so drawing the instant from what is left keeps the
+    // kills before the end (a resumed run also starts up again, which only leaves more). The
+    // machine's load can still make a run end first: then the chain is checked and restarted.
     let mut left = straight;
+    let mut fresh = true;
+    let mut chains = 0;
     for k in 0..kills {
         let after = left
             .max(straight.mul_f64(0.1))
             .mul_f64(rng.uniform(0.05, 0.9));
         let inside_write = k % 2 == 1;
-        let o = one_kill(args, out, after, inside_write);
+        let (o, lasted) = one_kill(args, out, after, inside_write);
         eprintln!("{name}: kill {k} at {after:.2?} (inside a write: {inside_write}): {o:?}");
-        left = left.saturating_sub(after);
+        if o == Kill::Finished {
+            same_as_reference(name, seed, out, reference, compared, &outcomes);
+            std::fs::remove_dir_all(out).unwrap();
+            chains += 1;
+            if fresh {
+                // A whole run took `lasted` now: the machine is faster than when measured.
+                straight = lasted;
+            }
+            left = straight;
+            fresh = true;
+        } else {
+            left = left.saturating_sub(after);
+            fresh = false;
+        }
         outcomes.push(o);
     }
     if kills >= 2 {
@@ -191,7 +234,26 @@ fn killed_anywhere(
             "{name} (seed {seed}): the kills did not land, both kinds wanted: {outcomes:?}"
         );
     }
-    let (err, _) = run_to_end(args);
+    run_to_end(args);
+    same_as_reference(name, seed, out, reference, compared, &outcomes);
+    eprintln!(
+        "{name} (seed {seed}): uninterrupted {straight:.1?}; {outcomes:?}; {} chains; {} paths identical",
+        chains + 1,
+        compared.len()
+    );
+    outcomes
+}
+
+/// `compared` under `out` holds the bytes it holds under `reference`, and `out` holds no
+/// temporary file.
+fn same_as_reference(
+    name: &str,
+    seed: u64,
+    out: &Path,
+    reference: &Path,
+    compared: &[&str],
+    outcomes: &[Kill],
+) {
     for c in compared {
         let (a, b) = (reference.join(c), out.join(c));
         let paths = if a.is_dir() {
@@ -203,18 +265,14 @@ fn killed_anywhere(
         };
         for p in paths {
             let (x, y) = (reference.join(&p), out.join(&p));
-            let (x, y) = (
+            let read = |f: &Path| {
                 comparable(
-                    &std::fs::read(&x).unwrap_or_else(|e| panic!("{}: {e}", x.display())),
+                    &std::fs::read(f).unwrap_or_else(|e| panic!("{}: {e}", f.display())),
                     &p,
-                ),
-                comparable(
-                    &std::fs::read(&y).unwrap_or_else(|e| panic!("{}: {e}; {err}", y.display())),
-                    &p,
-                ),
-            );
+                )
+            };
             assert!(
-                x == y,
+                read(&x) == read(&y),
                 "{name} (seed {seed}): {} differs from the uninterrupted run's after {outcomes:?}",
                 p.display()
             );
@@ -230,11 +288,6 @@ fn killed_anywhere(
         })
         .collect();
     assert!(left.is_empty(), "{name}: temporary files left: {left:?}");
-    eprintln!(
-        "{name} (seed {seed}): uninterrupted {straight:.1?}; {outcomes:?}; {} paths identical",
-        compared.len()
-    );
-    outcomes
 }
 
 /// A file's bytes as compared: all of them, except the devkit's `eval_time` (seconds the

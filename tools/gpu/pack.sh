@@ -14,10 +14,11 @@ pack=${1:-target/gpu-pack}
 limit=$((64 * 1024 * 1024))
 export CARGO_TARGET_DIR=${HYPERDET_WGPU_TARGET_DIR:-target/wgpu}
 
-cargo build --release -p hyperdet-train --features wgpu
-# The same feature set as .ci/run's wgpu tests, so the two share their artifacts.
+# One build, the same as .ci/run's wgpu tests (so the two share their artifacts): building the
+# parity test builds the `hyperdet` binary it runs, with the same feature set (a separate
+# `cargo build -p hyperdet-train` would unify features differently and build burn again).
 parity=$(cargo test --release --workspace --features hyperdet-train/wgpu --test wgpu_parity \
-    --no-run --message-format=json |
+    --test device --no-run --message-format=json |
     grep '"name":"wgpu_parity"' | grep -o '"executable":"[^"]*"' | cut -d'"' -f4 | tail -1)
 if [ -z "$parity" ] || [ ! -x "$parity" ]; then
     echo "pack.sh: could not find the wgpu_parity test binary" >&2
