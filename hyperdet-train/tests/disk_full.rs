@@ -14,6 +14,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+use common::{files, small_experiment};
+
 fn hyperdet() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_hyperdet"));
     c.env("RAYON_NUM_THREADS", "2").env("RUST_LOG", "off");
@@ -68,42 +71,6 @@ impl Drop for Tmpfs {
     fn drop(&mut self) {
         let _ = Command::new("umount").arg("-l").arg(&self.0).status();
     }
-}
-
-fn files(dir: &Path) -> Vec<PathBuf> {
-    fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
-        let Ok(rd) = std::fs::read_dir(dir) else {
-            return;
-        };
-        for e in rd.flatten() {
-            if e.file_type().is_ok_and(|t| t.is_dir()) {
-                walk(&e.path(), out);
-            } else {
-                out.push(e.path());
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(dir, &mut out);
-    out.sort();
-    out
-}
-
-/// `experiments/smoke_slurm.toml` without its sweep, trainings shortened, a checkpoint every
-/// few steps.
-fn small_experiment(dir: &Path) -> PathBuf {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let text = std::fs::read_to_string(repo.join("experiments/smoke_slurm.toml")).unwrap();
-    let text = text[..text.find("[[sweep]]").unwrap()]
-        .replace("name = \"smoke_slurm\"", "name = \"disk\"")
-        .replace("steps = 40\n", "steps = 20\n")
-        .replace("steps = 30\n", "steps = 16\n")
-        .replace("checkpoint_every = 10\n", "checkpoint_every = 4\n")
-        .replace("epochs = 3\n", "epochs = 2\n")
-        .replace("checkpoint_every = 5\n", "checkpoint_every = 2\n");
-    let p = dir.join("disk.toml");
-    std::fs::write(&p, text).unwrap();
-    p
 }
 
 fn args(exp: &Path, work: &Path) -> Vec<std::ffi::OsString> {
@@ -182,6 +149,7 @@ fn fails_mid_stage(
 /// whole JSON object, and no temporary file is left.
 fn nothing_half_written(work: &Path) {
     for f in files(work) {
+        let f = work.join(f);
         let name = f.file_name().unwrap().to_string_lossy().into_owned();
         assert!(
             hyperdet_data::atomic::temp_writer(&name).is_none(),
@@ -206,8 +174,8 @@ fn nothing_half_written(work: &Path) {
 /// The tables and every stage's checkpoints, scalars and caches of two work directories.
 fn same_results(reference: &Path, work: &Path) {
     let mut compared = 0;
-    for f in files(reference) {
-        let rel = f.strip_prefix(reference).unwrap();
+    for rel in files(reference) {
+        let f = reference.join(&rel);
         let name = f.file_name().unwrap().to_string_lossy().into_owned();
         let table = rel.starts_with("disk/tables")
             && ["table1.json", "table2.json", "table3.json"].contains(&name.as_str());
@@ -219,7 +187,7 @@ fn same_results(reference: &Path, work: &Path) {
         if kept {
             let a = std::fs::read(&f).unwrap();
             let b =
-                std::fs::read(work.join(rel)).unwrap_or_else(|e| panic!("{}: {e}", rel.display()));
+                std::fs::read(work.join(&rel)).unwrap_or_else(|e| panic!("{}: {e}", rel.display()));
             assert!(
                 a == b,
                 "{} differs from the uninterrupted run's",
@@ -244,7 +212,7 @@ fn copy_dir(from: &Path, to: &Path) {
 #[test]
 fn a_full_disk_or_a_read_only_work_directory_mid_stage_is_one_line_and_a_rerun_ends_the_same() {
     let d = tempfile::tempdir().unwrap();
-    let exp = small_experiment(d.path());
+    let exp = small_experiment(d.path(), "disk");
     let disk = d.path().join("disk");
     let fs = match Tmpfs::mount(&disk, "512m") {
         Ok(fs) => fs,

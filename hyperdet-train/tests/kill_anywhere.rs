@@ -21,6 +21,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+use common::{files, small_experiment, smoke};
+
 /// Every run of these tests uses this many threads (the byte-identity holds per thread count).
 const THREADS: &str = "2";
 const WRITE_DELAY_MS: &str = "100";
@@ -63,27 +66,6 @@ impl Rng {
 
 fn env_u64(name: &str) -> Option<u64> {
     std::env::var(name).ok().and_then(|v| v.trim().parse().ok())
-}
-
-/// Every file below `dir` (relative paths), sorted.
-fn files(dir: &Path) -> Vec<PathBuf> {
-    fn walk(base: &Path, dir: &Path, out: &mut Vec<PathBuf>) {
-        let Ok(rd) = std::fs::read_dir(dir) else {
-            return;
-        };
-        for e in rd.flatten() {
-            let p = e.path();
-            if e.file_type().is_ok_and(|t| t.is_dir()) {
-                walk(base, &p, out);
-            } else {
-                out.push(p.strip_prefix(base).unwrap().to_path_buf());
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(dir, dir, &mut out);
-    out.sort();
-    out
 }
 
 /// A temporary file of `hyperdet_data::atomic::write_atomic` written by process `pid`, below
@@ -302,19 +284,6 @@ fn comparable(bytes: &[u8], path: &Path) -> Vec<u8> {
     bytes.to_vec()
 }
 
-fn smoke(dir: &Path) -> PathBuf {
-    let root = dir.join("smoke");
-    let preset = hyperdet_data::synth::Preset::builtin("smoke").unwrap();
-    hyperdet_data::synth::generate(
-        &root,
-        &preset,
-        hyperdet_data::synth::OutputPolicy::default(),
-        &|_| {},
-    )
-    .unwrap();
-    root
-}
-
 fn os(v: &[&dyn AsRef<OsStr>]) -> Vec<OsString> {
     v.iter().map(|a| a.as_ref().to_os_string()).collect()
 }
@@ -492,28 +461,10 @@ checkpoint_every = 3
     );
 }
 
-/// `experiments/smoke_slurm.toml` (every stage kind), with shorter trainings and a checkpoint
-/// every few steps, without its sweep.
-fn small_experiment(dir: &Path) -> PathBuf {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let text = std::fs::read_to_string(repo.join("experiments/smoke_slurm.toml")).unwrap();
-    let text = text[..text.find("[[sweep]]").unwrap()]
-        .replace("name = \"smoke_slurm\"", "name = \"killed\"")
-        .replace("steps = 40\n", "steps = 20\n")
-        .replace("steps = 30\n", "steps = 16\n")
-        .replace("checkpoint_every = 10\n", "checkpoint_every = 4\n")
-        .replace("epochs = 3\n", "epochs = 2\n")
-        .replace("checkpoint_every = 5\n", "checkpoint_every = 2\n");
-    assert!(text.contains("steps = 20\n") && text.contains("epochs = 2\n"));
-    let p = dir.join("killed.toml");
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
 #[test]
 fn reproduce_killed_anywhere_ends_with_the_same_tables() {
     let d = tempfile::tempdir().unwrap();
-    let exp = small_experiment(d.path());
+    let exp = small_experiment(d.path(), "killed");
     let work = d.path().join("work");
     let args = os(&[&"reproduce", &exp, &"--work-dir", &work, &"--no-figures"]);
     killed_anywhere(
