@@ -7,6 +7,7 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use hyperdet_data::ground::testkit::{LidarSceneSpec, lidar_sequence};
 use hyperdet_data::ground::{Patchwork, PatchworkParams};
+use hyperdet_data::stats::median;
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -47,11 +48,11 @@ fn bench(c: &mut Criterion) {
         eprintln!(
             "patchwork ({name}, {} threads): {:.2} ms per 100k points wall (median; mean {mean:.2}){}",
             pool.current_num_threads(),
-            median(&mut wall),
+            median(&wall),
             if cpu.is_empty() || pool.current_num_threads() > 1 {
                 String::new()
             } else {
-                format!(", {:.2} ms on-CPU (median)", median(&mut cpu))
+                format!(", {:.2} ms on-CPU (median)", median(&cpu))
             }
         );
     }
@@ -72,11 +73,6 @@ fn bench(c: &mut Criterion) {
         });
     }
     g.finish();
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 /// Nanoseconds this thread has run on a CPU (Linux `/proc/thread-self/schedstat`).

@@ -13,18 +13,9 @@ use hyperdet_data::refine::pseudo_radar::lidar_nonground;
 use hyperdet_data::refine::{
     RefineConfig, SensorVelocitySource, TargetConfig, accumulate, validate,
 };
+use hyperdet_data::stats::median;
 use std::hint::black_box;
 use std::time::Instant;
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
 
 /// This thread's on-CPU time, ns (less disturbed by other processes on a shared machine).
 fn thread_cpu_ns() -> u64 {
@@ -66,7 +57,7 @@ fn main() {
         eprintln!(
             "validate, {} returns: on-CPU {:.3} ms per call (median of 60 x 5)",
             cloud.len(),
-            median(&mut t)
+            median(&t)
         );
         return;
     }
@@ -87,16 +78,16 @@ fn main() {
                 n_lidar += lk.xyz.len();
                 g1.push(ms * 1e5 / lk.xyz.len().max(1) as f64);
             }
-            val.push(median(&mut v1));
-            gnd.push(median(&mut g1));
+            val.push(median(&v1));
+            gnd.push(median(&g1));
         }
         eprintln!(
             "bench refine: {} keyframes, {:.0} returns and {:.0} LiDAR points per keyframe; validate {:.3} ms/keyframe, ground removal (pipeline) {:.3} ms/100k",
             keys.len(),
             n_pts as f64 / keys.len() as f64,
             n_lidar as f64 / (keys.len() * repeat) as f64,
-            median(&mut val),
-            median(&mut gnd)
+            median(&val),
+            median(&gnd)
         );
         let f = ds.frame(keys[0], &opts).expect("frame");
         for sweep in &f.lidar {
@@ -117,7 +108,7 @@ fn main() {
                 t.push(c.elapsed().as_secs_f64() * 1e3);
             }
             let n = sweep.cloud.xyz.len();
-            let m = median(&mut t);
+            let m = median(&t);
             eprintln!(
                 "  Patchwork++ alone on {} ({n} points, sensor frame): {m:.3} ms, {:.2} ms/100k",
                 sweep.meta.channel,

@@ -240,17 +240,19 @@ impl DatasetStats {
     }
 }
 
-/// numpy-style median of counts.
-pub fn median(v: &mut [usize]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_unstable();
+/// The median, the one definition every reported median uses: the middle value of the sorted
+/// values, the mean of the two middle ones for an even count (numpy's `median`), NaN for none.
+/// NaNs sort last (`f64::total_cmp`).
+pub fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2] as f64
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
     } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2]) as f64
+        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
 
@@ -581,7 +583,7 @@ fn returns_per_box_within_50m(
 ) -> BTreeMap<String, ClassReturns> {
     let mut per_class: BTreeMap<String, ClassReturns> = BTreeMap::new();
     for &c in classes {
-        let mut v: Vec<usize> = per_box
+        let v: Vec<usize> = per_box
             .iter()
             .filter(|(d, cl, _, ego)| {
                 *d < 50.0
@@ -604,7 +606,7 @@ fn returns_per_box_within_50m(
             c.to_string(),
             ClassReturns {
                 boxes: n,
-                median: median(&mut v),
+                median: median(&v.iter().map(|&x| x as f64).collect::<Vec<_>>()),
                 mean,
                 share_with_return: ratio(with as u64, n as u64),
             },
@@ -725,9 +727,11 @@ mod tests {
 
     #[test]
     fn median_is_numpy_like() {
-        assert_eq!(median(&mut [3, 1, 2]), 2.0);
-        assert_eq!(median(&mut [4, 1, 2, 3]), 2.5);
-        assert!(median(&mut []).is_nan());
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert_eq!(median(&[7.5]), 7.5);
+        assert_eq!(median(&[-1.0, 9.0]), 4.0);
+        assert!(median(&[]).is_nan());
     }
 
     #[test]

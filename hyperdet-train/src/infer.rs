@@ -17,17 +17,22 @@
 
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
+use burn::tensor::Device;
 use hyperdet_data::Dataset;
+use hyperdet_data::FrameOptions;
 use hyperdet_data::cloud::HyperCloud;
 use hyperdet_data::geometry::Pose;
+use hyperdet_data::refine::RefineConfig;
 use hyperdet_data::refine::refine;
+use hyperdet_data::stats::median;
 use hyperdet_det::eval::{EvalBox, Meta, Submission};
+use hyperdet_det::model::DetectorNet;
 use hyperdet_det::model::decode;
 use hyperdet_det::sample::{DetSample, PointFeatures};
 use hyperdet_gen::recovery::recover;
 use hyperdet_gen::views::condition_batch;
 use serde::Serialize;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::det::config::ExperimentConfig;
@@ -83,19 +88,93 @@ pub struct InferArgs {
     pub device: Option<crate::device::DeviceChoice>,
 }
 
-/// The stages, in order.
-pub const STAGES: [&str; 10] = [
-    "read",
-    "accumulate",
-    "validate",
-    "compensate",
-    "views",
-    "generator",
-    "recovery",
-    "voxelize",
-    "detector",
-    "decode",
-];
+/// The stages of a keyframe, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    Read,
+    Accumulate,
+    Validate,
+    Compensate,
+    Views,
+    Generator,
+    Recovery,
+    Voxelize,
+    Detector,
+    Decode,
+}
+
+impl Stage {
+    /// Every stage, in order.
+    pub const ALL: [Stage; 10] = [
+        Stage::Read,
+        Stage::Accumulate,
+        Stage::Validate,
+        Stage::Compensate,
+        Stage::Views,
+        Stage::Generator,
+        Stage::Recovery,
+        Stage::Voxelize,
+        Stage::Detector,
+        Stage::Decode,
+    ];
+
+    /// The name in the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Read => "read",
+            Stage::Accumulate => "accumulate",
+            Stage::Validate => "validate",
+            Stage::Compensate => "compensate",
+            Stage::Views => "views",
+            Stage::Generator => "generator",
+            Stage::Recovery => "recovery",
+            Stage::Voxelize => "voxelize",
+            Stage::Detector => "detector",
+            Stage::Decode => "decode",
+        }
+    }
+}
+
+/// Each stage's times, ms, one per keyframe that went through it.
+struct StageTimes([Vec<f64>; 10]);
+
+impl StageTimes {
+    fn new() -> Self {
+        StageTimes(std::array::from_fn(|_| Vec::new()))
+    }
+
+    fn push(&mut self, stage: Stage, ms: f64) {
+        self.0[stage as usize].push(ms);
+    }
+
+    /// Median and p95 of the stages that ran.
+    fn latencies(&self) -> Vec<StageLatency> {
+        Stage::ALL
+            .iter()
+            .zip(&self.0)
+            .filter(|(_, v)| !v.is_empty())
+            .map(|(s, v)| StageLatency {
+                stage: s.name().to_string(),
+                median_ms: median(v),
+                p95_ms: quantile(v, 0.95),
+            })
+            .collect()
+    }
+}
+
+/// A stopwatch that books the time since its last lap to a stage.
+struct Laps<'a> {
+    times: &'a mut StageTimes,
+    t: Instant,
+}
+
+impl Laps<'_> {
+    fn lap(&mut self, stage: Stage) {
+        let now = Instant::now();
+        self.times.push(stage, (now - self.t).as_secs_f64() * 1e3);
+        self.t = now;
+    }
+}
 
 /// Median and 95th percentile of one stage, ms.
 #[derive(Debug, Clone, Serialize)]
@@ -168,37 +247,108 @@ pub fn infer_main(a: &InferArgs) -> Result<()> {
 
 /// Runs the pipeline; the submission and the latency report.
 pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
+    let period = check_args(a)?;
+    let det = ExperimentConfig::load(&a.detector)?;
+    let root = a.data.clone().unwrap_or(det.data.root.clone());
+    let choice = det.device_choice(a.device);
+    let device = crate::device::open(choice)?;
+    let generator = load_generator(a, &root, &device)?;
+    let rc = refine_config(generator.as_ref(), &det)?;
+    let ds = Dataset::open(&root).with_context(|| format!("opening dataset {}", root.display()))?;
+    let model = load_detector(a, &det, &device)?;
+    // Said once the inputs are read, so that bad input is the one line of its error.
+    eprintln!("device {}", crate::device::describe(choice, &device));
+    let tokens = keyframes(a, &ds, &root)?;
+    // Radar only: the frame options never load the LiDAR.
+    let opts = rc.frame_options(false);
+    let n = tokens.len();
+    let mut times = StageTimes::new();
+    let mut e2e = Vec::with_capacity(n);
+    let mut points = 0usize;
+    let mut sub = Submission::new(Meta::radar_only());
+    let t_all = Instant::now();
+    std::thread::scope(|scope| -> Result<()> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Refined>>(1);
+        let (ds, tokens, opts, rc) = (&ds, &tokens, &opts, &rc);
+        scope.spawn(move || read_and_refine(ds, tokens, opts, rc, period, t_all, &tx));
+        for _ in 0..n {
+            let r = rx
+                .recv()
+                .map_err(|_| anyhow::anyhow!("the reading thread stopped"))??;
+            for (stage, v) in Stage::ALL.iter().zip(r.ms) {
+                times.push(*stage, v);
+            }
+            let mut laps = Laps {
+                times: &mut times,
+                t: Instant::now(),
+            };
+            let cloud = match &generator {
+                Some(g) => enhance(a, g, &r, &device, &mut laps)?,
+                None => r.cloud,
+            };
+            points += cloud.len();
+            let boxes = detect(&model, cloud, &r.token, &r.pose, &device, &mut laps)?;
+            sub.results.add_boxes(&r.token, boxes);
+            e2e.push(r.start.elapsed().as_secs_f64() * 1e3);
+        }
+        Ok(())
+    })?;
+    let wall = t_all.elapsed().as_secs_f64() * 1e3;
+    let stages = times.latencies();
+    let report = InferReport {
+        keyframes: n,
+        threads: rayon::current_num_threads(),
+        generator: generator
+            .as_ref()
+            .map(|g| format!("{} ({})", g.name, g.model())),
+        nfe: generator.as_ref().map(Generator::nfe),
+        resolution: generator.as_ref().map(|g| g.cfg.views.resolution),
+        sum_of_stages_ms: stages.iter().map(|s| s.median_ms).sum(),
+        stages,
+        end_to_end_median_ms: median(&e2e),
+        end_to_end_p95_ms: quantile(&e2e, 0.95),
+        period_ms: a.period_ms,
+        wall_ms_per_keyframe: wall / n as f64,
+        mean_points: points as f64 / n as f64,
+        untrained: a.untrained,
+    };
+    Ok((sub, report))
+}
+
+/// The flags that exclude each other refused; the release period.
+fn check_args(a: &InferArgs) -> Result<Option<std::time::Duration>> {
     if a.untrained && a.eval {
         bail!("--untrained gives boxes of untrained weights: --eval would score nothing real");
     }
     if a.untrained && a.checkpoint.is_some() {
         bail!("--untrained starts from initial weights: drop --checkpoint (or --untrained)");
     }
-    let period = match a.period_ms {
+    Ok(match a.period_ms {
         Some(p) if !(p.is_finite() && p > 0.0 && p <= 3.6e6) => {
             bail!("--period-ms {p}: must be a positive number of milliseconds (at most an hour)")
         }
         p => p.map(|p| std::time::Duration::from_secs_f64(p / 1e3)),
+    })
+}
+
+/// The generator, loaded as it was trained (its config's data), then pointed at the dataset
+/// inferred on.
+fn load_generator(a: &InferArgs, root: &Path, device: &Device) -> Result<Option<Generator>> {
+    let Some(g) = &a.generator else {
+        return Ok(None);
     };
-    let det = ExperimentConfig::load(&a.detector)?;
-    let root = a.data.clone().unwrap_or(det.data.root.clone());
-    let choice = det.device_choice(a.device);
-    let device = crate::device::open(choice)?;
-    // The generator is loaded as it was trained (its config's data), then pointed at the
-    // dataset inferred on.
-    let generator = match &a.generator {
-        Some(g) => {
-            let mut g = if a.untrained {
-                Generator::untrained(g, &device)?
-            } else {
-                Generator::load(g, None, None, a.out_dir.as_deref(), &device)?
-            };
-            g.cfg.data.root = root.clone();
-            Some(g)
-        }
-        None => None,
+    let mut g = if a.untrained {
+        Generator::untrained(g, device)?
+    } else {
+        Generator::load(g, None, None, a.out_dir.as_deref(), device)?
     };
-    let rc = match &generator {
+    g.cfg.data.root = root.to_path_buf();
+    Ok(Some(g))
+}
+
+/// The refinement: the generator's, which must be the detector's.
+fn refine_config(generator: Option<&Generator>, det: &ExperimentConfig) -> Result<RefineConfig> {
+    Ok(match generator {
         Some(g) => {
             if g.cfg.data.refine != det.data.refine {
                 bail!(
@@ -210,19 +360,24 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
             g.cfg.data.refine.clone()
         }
         None => crate::det::data::refine_config(&det.data),
-    };
-    let ds = Dataset::open(&root).with_context(|| format!("opening dataset {}", root.display()))?;
-    let model = match (&a.checkpoint, a.untrained) {
-        (_, true) => init_model(&det, &device)?.valid(),
+    })
+}
+
+/// The detector: its checkpoint's weights, or the config's initial ones (`--untrained`).
+fn load_detector(a: &InferArgs, det: &ExperimentConfig, device: &Device) -> Result<DetectorNet> {
+    Ok(match (&a.checkpoint, a.untrained) {
+        (_, true) => init_model(det, device)?.valid(),
         (Some(ck), false) => Checkpoint::read(ck)?
-            .load_module(MODEL_GROUP, init_model(&det, &device)?)?
+            .load_module(MODEL_GROUP, init_model(det, device)?)?
             .valid(),
         (None, false) => {
             bail!("--checkpoint is required (or --untrained for a latency benchmark)")
         }
-    };
-    // Said once the inputs are read, so that bad input is the one line of its error.
-    eprintln!("device {}", crate::device::describe(choice, &device));
+    })
+}
+
+/// The split's keyframes in time order, the first `--max-frames`.
+fn keyframes(a: &InferArgs, ds: &Dataset, root: &Path) -> Result<Vec<String>> {
     let mut tokens: Vec<String> = ds
         .split_keyframes(&a.split)?
         .into_iter()
@@ -234,144 +389,109 @@ pub fn infer(a: &InferArgs) -> Result<(Submission, InferReport)> {
     if tokens.is_empty() {
         bail!("split {:?} of {} has no keyframes", a.split, root.display());
     }
-    // Radar only: the frame options never load the LiDAR.
-    let opts = rc.frame_options(false);
-    let n = tokens.len();
-    let mut stage_ms: Vec<Vec<f64>> = vec![Vec::with_capacity(n); STAGES.len()];
-    let mut e2e = Vec::with_capacity(n);
-    let mut points = 0usize;
-    let mut sub = Submission::new(Meta::radar_only());
-    let t_all = Instant::now();
-    std::thread::scope(|scope| -> Result<()> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Refined>>(1);
-        let ds = &ds;
-        let tokens = &tokens;
-        let opts = &opts;
-        let rc = &rc;
-        scope.spawn(move || {
-            for (k, tok) in tokens.iter().enumerate() {
-                let start = match period {
-                    Some(p) => {
-                        let release = t_all + p * k as u32;
-                        std::thread::sleep(release.saturating_duration_since(Instant::now()));
-                        release
-                    }
-                    None => Instant::now(),
-                };
-                let began = Instant::now();
-                let r = ds
-                    .frame(tok, opts)
-                    .with_context(|| format!("keyframe {tok}"))
-                    .map(|frame| {
-                        let read = began.elapsed().as_secs_f64() * 1e3;
-                        let r = refine(&frame, rc);
-                        Refined {
-                            token: tok.clone(),
-                            cloud: r.cloud,
-                            pose: frame.global_from_ego,
-                            start,
-                            ms: [
-                                read,
-                                r.times.accumulate_ms,
-                                r.times.validate_ms,
-                                r.times.compensate_ms,
-                            ],
-                        }
-                    });
-                let failed = r.is_err();
-                if tx.send(r).is_err() || failed {
-                    return;
-                }
+    Ok(tokens)
+}
+
+/// The second thread: each keyframe read (at its release, with a period) and refined, sent
+/// down a queue of one; stops at the first error, sent as well.
+fn read_and_refine(
+    ds: &Dataset,
+    tokens: &[String],
+    opts: &FrameOptions,
+    rc: &RefineConfig,
+    period: Option<std::time::Duration>,
+    t_all: Instant,
+    tx: &std::sync::mpsc::SyncSender<Result<Refined>>,
+) {
+    for (k, tok) in tokens.iter().enumerate() {
+        let start = match period {
+            Some(p) => {
+                let release = t_all + p * k as u32;
+                std::thread::sleep(release.saturating_duration_since(Instant::now()));
+                release
             }
-        });
-        for _ in 0..n {
-            let r = rx
-                .recv()
-                .map_err(|_| anyhow::anyhow!("the reading thread stopped"))??;
-            for (i, v) in r.ms.iter().enumerate() {
-                stage_ms[i].push(*v);
-            }
-            let mut t = Instant::now();
-            let mut lap = |k: usize, t: &mut Instant| {
-                let now = Instant::now();
-                stage_ms[k].push((now - *t).as_secs_f64() * 1e3);
-                *t = now;
-            };
-            let cloud = match &generator {
-                Some(g) => {
-                    let cond = condition_batch(&[&r.cloud], &g.cfg.views)?;
-                    let stand_in = a.untrained.then(|| cond.data.clone());
-                    lap(4, &mut t);
-                    let (pred, _) = g.predict_from(cond, &[r.token.as_str()], &device)?;
-                    lap(5, &mut t);
-                    let views = stand_in.as_deref().unwrap_or(&pred);
-                    let rec = recover(views, &r.cloud, &g.cfg.views, &g.cfg.recovery)?;
-                    lap(6, &mut t);
-                    rec.cloud
+            None => Instant::now(),
+        };
+        let began = Instant::now();
+        let r = ds
+            .frame(tok, opts)
+            .with_context(|| format!("keyframe {tok}"))
+            .map(|frame| {
+                let read = began.elapsed().as_secs_f64() * 1e3;
+                let r = refine(&frame, rc);
+                Refined {
+                    token: tok.clone(),
+                    cloud: r.cloud,
+                    pose: frame.global_from_ego,
+                    start,
+                    ms: [
+                        read,
+                        r.times.accumulate_ms,
+                        r.times.validate_ms,
+                        r.times.compensate_ms,
+                    ],
                 }
-                None => r.cloud,
-            };
-            points += cloud.len();
-            let sample = DetSample {
-                sample_token: r.token.clone(),
-                cloud,
-                boxes: Vec::new(),
-            };
-            let feats: Vec<PointFeatures> = sample.point_features();
-            let voxels = model.voxelize(&[&feats])?;
-            lap(7, &mut t);
-            let boxes: Vec<EvalBox> = if voxels.is_empty() {
-                lap(8, &mut t);
-                lap(9, &mut t);
-                Vec::new()
-            } else {
-                let o = model.forward(&voxels, &device)?;
-                // The outputs are lazy until read: decode forces the network; the split
-                // between the two is where the first tensor is read.
-                lap(8, &mut t);
-                let d = decode::decode(&model.config, &o)?;
-                lap(9, &mut t);
-                d.into_iter()
-                    .next()
-                    .unwrap_or_default()
-                    .iter()
-                    .map(|x| to_eval_box(&r.token, x, &r.pose))
-                    .collect()
-            };
-            sub.results.add_boxes(&r.token, boxes);
-            e2e.push(r.start.elapsed().as_secs_f64() * 1e3);
+            });
+        let failed = r.is_err();
+        if tx.send(r).is_err() || failed {
+            return;
         }
-        Ok(())
-    })?;
-    let wall = t_all.elapsed().as_secs_f64() * 1e3;
-    let stages: Vec<StageLatency> = STAGES
-        .iter()
-        .zip(&stage_ms)
-        .filter(|(_, v)| !v.is_empty())
-        .map(|(s, v)| StageLatency {
-            stage: s.to_string(),
-            median_ms: quantile(v, 0.5),
-            p95_ms: quantile(v, 0.95),
-        })
-        .collect();
-    let report = InferReport {
-        keyframes: n,
-        threads: rayon::current_num_threads(),
-        generator: generator
-            .as_ref()
-            .map(|g| format!("{} ({})", g.name, g.model())),
-        nfe: generator.as_ref().map(Generator::nfe),
-        resolution: generator.as_ref().map(|g| g.cfg.views.resolution),
-        sum_of_stages_ms: stages.iter().map(|s| s.median_ms).sum(),
-        stages,
-        end_to_end_median_ms: quantile(&e2e, 0.5),
-        end_to_end_p95_ms: quantile(&e2e, 0.95),
-        period_ms: a.period_ms,
-        wall_ms_per_keyframe: wall / n as f64,
-        mean_points: points as f64 / n as f64,
-        untrained: a.untrained,
+    }
+}
+
+/// Views, generator and recovery: the enhanced cloud of one keyframe.
+fn enhance(
+    a: &InferArgs,
+    g: &Generator,
+    r: &Refined,
+    device: &Device,
+    laps: &mut Laps,
+) -> Result<HyperCloud> {
+    let cond = condition_batch(&[&r.cloud], &g.cfg.views)?;
+    let stand_in = a.untrained.then(|| cond.data.clone());
+    laps.lap(Stage::Views);
+    let (pred, _) = g.predict_from(cond, &[r.token.as_str()], device)?;
+    laps.lap(Stage::Generator);
+    let views = stand_in.as_deref().unwrap_or(&pred);
+    let rec = recover(views, &r.cloud, &g.cfg.views, &g.cfg.recovery)?;
+    laps.lap(Stage::Recovery);
+    Ok(rec.cloud)
+}
+
+/// Voxelize, detector and decode: one keyframe's boxes in global coordinates.
+fn detect(
+    model: &DetectorNet,
+    cloud: HyperCloud,
+    token: &str,
+    pose: &Pose,
+    device: &Device,
+    laps: &mut Laps,
+) -> Result<Vec<EvalBox>> {
+    let sample = DetSample {
+        sample_token: token.to_string(),
+        cloud,
+        boxes: Vec::new(),
     };
-    Ok((sub, report))
+    let feats: Vec<PointFeatures> = sample.point_features();
+    let voxels = model.voxelize(&[&feats])?;
+    laps.lap(Stage::Voxelize);
+    if voxels.is_empty() {
+        laps.lap(Stage::Detector);
+        laps.lap(Stage::Decode);
+        return Ok(Vec::new());
+    }
+    let o = model.forward(&voxels, device)?;
+    // The outputs are lazy until read: decode forces the network; the split between the two
+    // is where the first tensor is read.
+    laps.lap(Stage::Detector);
+    let d = decode::decode(&model.config, &o)?;
+    laps.lap(Stage::Decode);
+    Ok(d.into_iter()
+        .next()
+        .unwrap_or_default()
+        .iter()
+        .map(|x| to_eval_box(token, x, pose))
+        .collect())
 }
 
 /// The paper's deployed pipeline on an RTX 4090 (Sec. 4.5), ms.

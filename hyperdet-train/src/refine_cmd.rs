@@ -9,6 +9,7 @@ use hyperdet_data::refine::{
     LidarReference, QualityConfig, QualityCounts, RefineConfig, TargetConfig, build_targets,
     frame_counts, lidar_reference, refine,
 };
+use hyperdet_data::stats::median;
 use hyperdet_data::{Dataset, Frame, FrameOptions};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -339,19 +340,6 @@ pub struct BenchRefineArgs {
     pub config: Option<PathBuf>,
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 /// Per-step milliseconds per keyframe on one thread.
 pub fn bench_refine_main(a: &BenchRefineArgs) -> Result<()> {
     let cfg = RefineJobConfig::load(a.config.as_deref())?;
@@ -408,12 +396,12 @@ pub fn bench_refine_main(a: &BenchRefineArgs) -> Result<()> {
                 let n = lk.xyz.len().max(1) as f64;
                 g1.push(g * 1e5 / n);
             }
-            acc.push(median(&mut a1));
-            val.push(median(&mut v1));
-            comp.push(median(&mut c1));
-            tot.push(median(&mut t1));
-            ground.push(median(&mut g1));
-            targ.push(median(&mut x1));
+            acc.push(median(&a1));
+            val.push(median(&v1));
+            comp.push(median(&c1));
+            tot.push(median(&t1));
+            ground.push(median(&g1));
+            targ.push(median(&x1));
         }
         Ok(())
     })?;
@@ -426,17 +414,14 @@ pub fn bench_refine_main(a: &BenchRefineArgs) -> Result<()> {
         lidar as f64 / n,
         a.repeat
     );
-    println!("accumulate       {:>8.3} ms/keyframe", median(&mut acc));
-    println!("validate         {:>8.3} ms/keyframe", median(&mut val));
-    println!("compensate       {:>8.3} ms/keyframe", median(&mut comp));
-    println!("refine total     {:>8.3} ms/keyframe", median(&mut tot));
+    println!("accumulate       {:>8.3} ms/keyframe", median(&acc));
+    println!("validate         {:>8.3} ms/keyframe", median(&val));
+    println!("compensate       {:>8.3} ms/keyframe", median(&comp));
+    println!("refine total     {:>8.3} ms/keyframe", median(&tot));
     println!(
         "ground removal   {:>8.3} ms/100k LiDAR points",
-        median(&mut ground)
+        median(&ground)
     );
-    println!(
-        "targets (crop+transfer) {:>8.3} ms/keyframe",
-        median(&mut targ)
-    );
+    println!("targets (crop+transfer) {:>8.3} ms/keyframe", median(&targ));
     Ok(())
 }

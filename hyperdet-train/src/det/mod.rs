@@ -8,6 +8,7 @@ pub mod train;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use hyperdet_data::Dataset;
+use hyperdet_data::stats::median;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -60,16 +61,14 @@ pub fn train_det_main(a: &TrainDetArgs) -> Result<()> {
             quiet: false,
         },
     )?;
-    let mut ms = out.step_ms.clone();
-    ms.sort_by(f64::total_cmp);
-    let median = ms.get(ms.len() / 2).copied().unwrap_or(f64::NAN);
+    let median_ms = median(&out.step_ms);
     eprintln!(
         "{}: {} steps in all, {} this run in {:.1} s (median step {:.0} ms); run dir {}",
         cfg.name,
         out.steps,
         out.step_ms.len(),
         t0.elapsed().as_secs_f64(),
-        median,
+        median_ms,
         out.run_dir.display()
     );
     if let (Some(first), Some(last)) = (out.losses.first(), out.losses.last()) {
@@ -147,11 +146,6 @@ pub struct BenchDetArgs {
 /// Process CPU time in ms (all threads); NaN where the clock is unavailable.
 fn cpu_ms() -> f64 {
     crate::run::cputime::process_cpu_seconds().map_or(f64::NAN, |s| s * 1e3)
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 /// Forward latency per keyframe (inference, batch 1) and training step time (batch of the
@@ -247,26 +241,26 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
     );
     println!(
         "  points per keyframe (median) {:.0}, voxels {:.0}",
-        median(points),
-        median(voxels_n)
+        median(&points),
+        median(&voxels_n)
     );
     println!(
         "  voxelize {:.2} ms, forward + decode {:.1} ms per keyframe (median; process CPU {:.1} ms)",
-        median(voxelize_ms),
-        median(fwd_ms),
-        median(fwd_cpu_ms)
+        median(&voxelize_ms),
+        median(&fwd_ms),
+        median(&fwd_cpu_ms)
     );
     println!(
         "  end to end (voxelize + forward + decode) {:.1} ms per keyframe (median)",
-        median(decode_ms)
+        median(&decode_ms)
     );
     if step_ms.is_empty() {
         println!("  training step: not timed (--no-train)");
     } else {
         println!(
             "  training step (batch {bs}, forward + loss + backward + optimiser) {:.0} ms (median; process CPU {:.0} ms)",
-            median(step_ms),
-            median(step_cpu_ms)
+            median(&step_ms),
+            median(&step_cpu_ms)
         );
     }
     Ok(())

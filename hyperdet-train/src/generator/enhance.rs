@@ -80,9 +80,9 @@ pub struct EnhanceReport {
     pub quality: Vec<SweepRow>,
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied()
+/// The median of the timings, none without any.
+fn median(v: Vec<f64>) -> Option<f64> {
+    (!v.is_empty()).then(|| hyperdet_data::stats::median(&v))
 }
 
 /// How a generator samples.

@@ -10,6 +10,7 @@ pub mod train;
 
 use crate::device::DeviceChoice;
 use anyhow::{Result, bail};
+use hyperdet_data::stats::median;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -52,12 +53,6 @@ fn load(
         cfg.out_dir = o.clone();
     }
     Ok(cfg)
-}
-
-fn median(v: &[f64]) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 pub fn train_gen_main(a: &TrainGenArgs) -> Result<()> {
