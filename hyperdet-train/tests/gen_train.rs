@@ -714,7 +714,21 @@ lr = 3e-3
         .iter()
         .map(|s| s["stage"].as_str().unwrap())
         .collect();
-    assert_eq!(stages, hyperdet_train::infer::STAGES.to_vec());
+    assert_eq!(
+        stages,
+        [
+            "read",
+            "accumulate",
+            "validate",
+            "compensate",
+            "views",
+            "generator",
+            "recovery",
+            "voxelize",
+            "detector",
+            "decode"
+        ]
+    );
     let results = |p: &Path| -> serde_json::Value {
         serde_json::from_slice::<serde_json::Value>(&std::fs::read(p).unwrap()).unwrap()["results"]
             .clone()

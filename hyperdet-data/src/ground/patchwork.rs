@@ -386,6 +386,11 @@ impl Patchwork {
 
     /// Segments one frame: a label per point of `xyz` (sensor frame). Without `intensity`
     /// reflected noise removal is skipped, as the reference does for a 3-column cloud.
+    ///
+    /// The steps: RNR and CZM binning (steps 1 and 2 of the reference, [`Patchwork::bin`]),
+    /// the points sorted into their patches ([`Patchwork::sort_into_patches`]), the per-patch
+    /// fits (step 3, in parallel), ground likelihood estimation and temporal ground revert
+    /// ring by ring (step 4, [`ring_by_ring`]), then the adaptive thresholds.
     pub fn estimate(
         &mut self,
         xyz: &[[f32; 3]],
@@ -414,8 +419,52 @@ impl Patchwork {
         if !skip_non_finite {
             check_finite(xyz, intensity)?;
         }
+        self.bin(xyz, intensity, skip_non_finite);
+        // Labels of the points that never reach a patch.
+        let mut labels: Vec<GroundLabel> = self
+            .codes
+            .iter()
+            .map(|&c| {
+                if c == CODE_SKIP {
+                    GroundLabel::Skipped
+                } else {
+                    GroundLabel::Nonground
+                }
+            })
+            .collect();
+        let offsets = self.sort_into_patches(xyz);
 
-        // 1. RNR and 2. CZM binning, in parallel over chunks of points.
+        // 3. Per-patch fitting: independent patches, in parallel; results in patch order.
+        let fp = self.fit_params();
+        let min_pts = self.params.num_min_pts;
+        let mut jobs = patch_slices(&self.czm, &offsets, &mut self.buf, &mut self.flags);
+        let last_plane = self.state.last_plane;
+        let mut fits: Vec<Option<PatchResult>> = jobs
+            .par_iter_mut()
+            .with_min_len(4)
+            .map(|(zone, pts, flags)| {
+                (pts.len() >= min_pts).then(|| fit_patch(*zone, pts, flags, &fp, last_plane))
+            })
+            .collect();
+
+        let patches = ring_by_ring(
+            &self.params,
+            &mut self.state,
+            &self.czm,
+            &fp,
+            &mut jobs,
+            &mut fits,
+            &mut labels,
+        );
+        update_thresholds(&mut self.state, &self.params);
+        self.state.frames += 1;
+        Ok(GroundSegmentation { labels, patches })
+    }
+
+    /// Steps 1 and 2, RNR and CZM binning, in parallel over chunks of points: each point's
+    /// patch id in `self.codes`, or why it has none (`CODE_OUT`, `CODE_NOISE`, `CODE_SKIP`).
+    fn bin(&mut self, xyz: &[[f32; 3]], intensity: Option<&[f32]>, skip_non_finite: bool) {
+        let n = xyz.len();
         let rnr = if self.params.enable_rnr {
             intensity
         } else {
@@ -465,22 +514,13 @@ impl Patchwork {
                     *code = czm.patch_of(x, y, min_r, max_r).unwrap_or(CODE_OUT);
                 }
             });
+    }
 
-        // Labels of the points that never reach a patch.
-        let mut labels: Vec<GroundLabel> = self
-            .codes
-            .iter()
-            .map(|&c| {
-                if c == CODE_SKIP {
-                    GroundLabel::Skipped
-                } else {
-                    GroundLabel::Nonground
-                }
-            })
-            .collect();
-
-        // Counting sort into patches; within a patch, input order (as the reference appends).
-        let np = czm.patches;
+    /// Counting sort of the binned points into `self.buf`, patch after patch, within a patch
+    /// in input order (as the reference appends); every flag `ACTIVE`. Returns the patches'
+    /// offsets into the buffer (`patches + 1` of them).
+    fn sort_into_patches(&mut self, xyz: &[[f32; 3]]) -> Vec<usize> {
+        let np = self.czm.patches;
         let mut offsets = vec![0usize; np + 1];
         for &c in &self.codes {
             if (c as usize) < np {
@@ -501,27 +541,28 @@ impl Patchwork {
                 idx: 0,
             },
         );
-        {
-            let mut cursor = offsets.clone();
-            for (i, &c) in self.codes.iter().enumerate() {
-                if (c as usize) < np {
-                    let [x, y, z] = xyz[i];
-                    let slot = &mut cursor[c as usize];
-                    self.buf[*slot] = Pt {
-                        x,
-                        y,
-                        z,
-                        idx: i as u32,
-                    };
-                    *slot += 1;
-                }
+        let mut cursor = offsets.clone();
+        for (i, &c) in self.codes.iter().enumerate() {
+            if (c as usize) < np {
+                let [x, y, z] = xyz[i];
+                let slot = &mut cursor[c as usize];
+                self.buf[*slot] = Pt {
+                    x,
+                    y,
+                    z,
+                    idx: i as u32,
+                };
+                *slot += 1;
             }
         }
         self.flags.clear();
         self.flags.resize(binned, ACTIVE);
+        offsets
+    }
 
-        // 3. Per-patch fitting: independent patches, in parallel; results in patch order.
-        let fp = FitParams {
+    /// The fitting's parameters for this frame.
+    fn fit_params(&self) -> FitParams {
+        FitParams {
             num_iter: self.params.num_iter,
             num_lpr: self.params.num_lpr,
             th_seeds: self.params.th_seeds,
@@ -531,164 +572,206 @@ impl Patchwork {
             uprightness_thr: self.params.uprightness_thr,
             enable_rvpf: self.params.enable_rvpf,
             margin_z: self.params.adaptive_seed_selection_margin * self.state.sensor_height,
-        };
-        let min_pts = self.params.num_min_pts;
-        let mut jobs: Vec<(usize, &mut [Pt], &mut [u8])> = Vec::new();
-        {
-            let mut rest_p: &mut [Pt] = &mut self.buf;
-            let mut rest_f: &mut [u8] = &mut self.flags;
-            for k in 0..ZONES {
-                for _ in 0..czm.rings[k] * czm.sectors[k] {
-                    let id = jobs.len();
-                    let len = offsets[id + 1] - offsets[id];
-                    let (p, rp) = rest_p.split_at_mut(len);
-                    let (f, rf) = rest_f.split_at_mut(len);
-                    rest_p = rp;
-                    rest_f = rf;
-                    jobs.push((k, p, f));
-                }
-            }
         }
-        let last_plane = self.state.last_plane;
-        let mut fits: Vec<Option<PatchResult>> = jobs
-            .par_iter_mut()
-            .with_min_len(4)
-            .map(|(zone, pts, flags)| {
-                (pts.len() >= min_pts).then(|| fit_patch(*zone, pts, flags, &fp, last_plane))
-            })
-            .collect();
+    }
+}
 
-        // 4. Ground likelihood estimation and temporal ground revert, ring by ring.
-        let p = &self.params;
-        let st = &mut self.state;
-        let mut patches_out = Vec::new();
-        let mut concentric_idx = 0usize;
-        let mut ringwise_flatness: Vec<f64> = Vec::new();
-        let mut candidates: Vec<Candidate> = Vec::new();
-        // The reference's plane state is one member: a fit of an empty set keeps the previous
-        // patch's (even the previous frame's) plane. Only a patch whose very first seed set is
-        // empty depends on its predecessor; it is refitted here, in order.
-        let mut last_plane = st.last_plane;
-        let set = |labels: &mut [GroundLabel], pts: &[Pt], flags: &[u8], ground: bool| {
-            for (pt, &f) in pts.iter().zip(flags) {
-                labels[pt.idx as usize] = if f == PLANE_GROUND && ground {
-                    GroundLabel::Ground
-                } else {
-                    GroundLabel::Nonground
+/// One patch's points and flags, with its zone.
+type PatchJob<'a> = (usize, &'a mut [Pt], &'a mut [u8]);
+
+/// The sorted buffer cut into its patches, in patch id order.
+fn patch_slices<'a>(
+    czm: &Czm,
+    offsets: &[usize],
+    buf: &'a mut [Pt],
+    flags: &'a mut [u8],
+) -> Vec<PatchJob<'a>> {
+    let mut jobs: Vec<PatchJob<'a>> = Vec::new();
+    let mut rest_p: &mut [Pt] = buf;
+    let mut rest_f: &mut [u8] = flags;
+    for k in 0..ZONES {
+        for _ in 0..czm.rings[k] * czm.sectors[k] {
+            let id = jobs.len();
+            let len = offsets[id + 1] - offsets[id];
+            let (p, rp) = rest_p.split_at_mut(len);
+            let (f, rf) = rest_f.split_at_mut(len);
+            rest_p = rp;
+            rest_f = rf;
+            jobs.push((k, p, f));
+        }
+    }
+    jobs
+}
+
+/// Each point of a patch labelled: ground where its flag is `PLANE_GROUND` and the patch is
+/// ground, else nonground.
+fn set_labels(labels: &mut [GroundLabel], pts: &[Pt], flags: &[u8], ground: bool) {
+    for (pt, &f) in pts.iter().zip(flags) {
+        labels[pt.idx as usize] = if f == PLANE_GROUND && ground {
+            GroundLabel::Ground
+        } else {
+            GroundLabel::Nonground
+        };
+    }
+}
+
+/// Step 4, ground likelihood estimation and temporal ground revert, ring by ring: the labels
+/// of every fitted patch's points, the adaptive state's samples and plane; the patches' fits.
+fn ring_by_ring(
+    p: &PatchworkParams,
+    st: &mut AdaptiveState,
+    czm: &Czm,
+    fp: &FitParams,
+    jobs: &mut [PatchJob],
+    fits: &mut [Option<PatchResult>],
+    labels: &mut [GroundLabel],
+) -> Vec<PatchFit> {
+    let mut patches_out = Vec::new();
+    let mut concentric_idx = 0usize;
+    let mut ringwise_flatness: Vec<f64> = Vec::new();
+    let mut candidates: Vec<Candidate> = Vec::new();
+    // The reference's plane state is one member: a fit of an empty set keeps the previous
+    // patch's (even the previous frame's) plane. Only a patch whose very first seed set is
+    // empty depends on its predecessor; it is refitted here, in order.
+    let mut last_plane = st.last_plane;
+    for zone in 0..ZONES {
+        for ring in 0..czm.rings[zone] {
+            for sector in 0..czm.sectors[zone] {
+                let id = czm.offsets[zone] + ring * czm.sectors[zone] + sector;
+                let Some(fit) = fits[id] else {
+                    continue; // too sparse: stays nonground
                 };
-            }
-        };
-        for zone in 0..ZONES {
-            for ring in 0..czm.rings[zone] {
-                for sector in 0..czm.sectors[zone] {
-                    let id = czm.offsets[zone] + ring * czm.sectors[zone] + sector;
-                    let Some(fit) = fits[id] else {
-                        continue; // too sparse: stays nonground
-                    };
-                    let (_, pts, flags) = &mut jobs[id];
-                    let plane = if fit.stale_start && fit.plane != last_plane {
-                        flags.fill(ACTIVE);
-                        let refit = fit_patch(zone, pts, flags, &fp, last_plane);
-                        fits[id] = Some(refit);
-                        refit.plane
-                    } else {
-                        fit.plane
-                    };
-                    last_plane = plane;
-                    let (pts, flags): (&[Pt], &[u8]) = (pts, flags);
-                    let ground_uprightness = plane.normal[2] as f64;
-                    let ground_elevation = plane.mean[2] as f64;
-                    let flatness32 = min_coeff(&plane.sv);
-                    let ground_flatness = flatness32 as f64;
-                    let line_variable = if plane.sv[1] != 0.0 {
-                        (plane.sv[0] / plane.sv[1]) as f64
-                    } else {
-                        f64::MAX
-                    };
-                    let mut heading = 0.0f64;
-                    for i in 0..3 {
-                        heading += (plane.mean[i] * plane.normal[i]) as f64;
-                    }
-                    let is_upright = ground_uprightness > p.uprightness_thr;
-                    let is_near_zone = concentric_idx < p.num_rings_of_interest;
-                    let is_heading_outside = heading < 0.0;
-                    let (mut is_not_elevated, mut is_flat) = (false, false);
-                    if is_near_zone {
-                        is_not_elevated = ground_elevation < st.elevation_thr[concentric_idx];
-                        is_flat = ground_flatness < st.flatness_thr[concentric_idx];
-                    }
-                    if is_upright && is_not_elevated && is_near_zone {
-                        st.update_elevation[concentric_idx].push(ground_elevation);
-                        st.update_flatness[concentric_idx].push(ground_flatness);
-                        ringwise_flatness.push(ground_flatness);
-                    }
-                    let fate = if !is_upright {
-                        Some(false)
-                    } else if !is_near_zone {
-                        Some(true)
-                    } else if !is_heading_outside {
-                        Some(false)
-                    } else if is_not_elevated || is_flat {
-                        Some(true)
-                    } else {
-                        None
-                    };
-                    let n_ground = flags.iter().filter(|&&f| f == PLANE_GROUND).count();
-                    match fate {
-                        Some(ground) => set(&mut labels, pts, flags, ground),
-                        None => {
-                            // Its plane-nonground points are nonground now; its plane points wait.
-                            set(&mut labels, pts, flags, false);
-                            candidates.push(Candidate {
-                                patch: patches_out.len(),
-                                id,
-                                ground_flatness,
-                                line_variable,
-                                n_ground,
-                            });
-                        }
-                    }
-                    patches_out.push(PatchFit {
-                        zone,
-                        ring,
-                        sector,
-                        concentric_idx,
-                        center: plane.mean,
-                        normal: plane.normal,
-                        flatness: flatness32,
-                        ground: fate == Some(true) && n_ground > 0,
-                    });
-                }
-                if !candidates.is_empty() {
-                    let (mean, stdev) = if p.enable_tgr {
-                        mean_stdev(&ringwise_flatness)
-                    } else {
-                        (0.0, 0.0)
-                    };
-                    for c in candidates.drain(..) {
-                        let revert = p.enable_tgr
-                            && concentric_idx < p.num_rings_of_interest
-                            && tgr_reverts(&c, mean, stdev, p.th_dist);
-                        if revert {
-                            let (_, pts, flags) = &jobs[c.id];
-                            set(&mut labels, pts, flags, true);
-                            patches_out[c.patch].ground = c.n_ground > 0;
-                        }
+                let (_, pts, flags) = &mut jobs[id];
+                let plane = if fit.stale_start && fit.plane != last_plane {
+                    flags.fill(ACTIVE);
+                    let refit = fit_patch(zone, pts, flags, fp, last_plane);
+                    fits[id] = Some(refit);
+                    refit.plane
+                } else {
+                    fit.plane
+                };
+                last_plane = plane;
+                let (pts, flags): (&[Pt], &[u8]) = (pts, flags);
+                let l = Likelihood::of(&plane);
+                let fate = l.fate(p, st, concentric_idx, &mut ringwise_flatness);
+                let n_ground = flags.iter().filter(|&&f| f == PLANE_GROUND).count();
+                match fate {
+                    Some(ground) => set_labels(labels, pts, flags, ground),
+                    None => {
+                        // Its plane-nonground points are nonground now; its plane points wait.
+                        set_labels(labels, pts, flags, false);
+                        candidates.push(Candidate {
+                            patch: patches_out.len(),
+                            id,
+                            ground_flatness: l.flatness,
+                            line_variable: l.line_variable,
+                            n_ground,
+                        });
                     }
                 }
-                // Cleared every ring, as in the reference since its issue #69 fix.
-                ringwise_flatness.clear();
-                concentric_idx += 1;
+                patches_out.push(PatchFit {
+                    zone,
+                    ring,
+                    sector,
+                    concentric_idx,
+                    center: plane.mean,
+                    normal: plane.normal,
+                    flatness: l.flatness32,
+                    ground: fate == Some(true) && n_ground > 0,
+                });
             }
+            if !candidates.is_empty() {
+                let (mean, stdev) = if p.enable_tgr {
+                    mean_stdev(&ringwise_flatness)
+                } else {
+                    (0.0, 0.0)
+                };
+                for c in candidates.drain(..) {
+                    let revert = p.enable_tgr
+                        && concentric_idx < p.num_rings_of_interest
+                        && tgr_reverts(&c, mean, stdev, p.th_dist);
+                    if revert {
+                        let (_, pts, flags) = &jobs[c.id];
+                        set_labels(labels, pts, flags, true);
+                        patches_out[c.patch].ground = c.n_ground > 0;
+                    }
+                }
+            }
+            // Cleared every ring, as in the reference since its issue #69 fix.
+            ringwise_flatness.clear();
+            concentric_idx += 1;
         }
+    }
+    st.last_plane = last_plane;
+    patches_out
+}
 
-        st.last_plane = last_plane;
-        update_thresholds(st, p);
-        st.frames += 1;
-        Ok(GroundSegmentation {
-            labels,
-            patches: patches_out,
-        })
+/// What the ground likelihood estimation reads of a patch's plane.
+struct Likelihood {
+    uprightness: f64,
+    elevation: f64,
+    flatness32: f32,
+    flatness: f64,
+    line_variable: f64,
+    /// `mean . normal`: negative when the normal points away from the sensor.
+    heading: f64,
+}
+
+impl Likelihood {
+    fn of(plane: &Plane) -> Self {
+        let flatness32 = min_coeff(&plane.sv);
+        let mut heading = 0.0f64;
+        for i in 0..3 {
+            heading += (plane.mean[i] * plane.normal[i]) as f64;
+        }
+        Likelihood {
+            uprightness: plane.normal[2] as f64,
+            elevation: plane.mean[2] as f64,
+            flatness32,
+            flatness: flatness32 as f64,
+            line_variable: if plane.sv[1] != 0.0 {
+                (plane.sv[0] / plane.sv[1]) as f64
+            } else {
+                f64::MAX
+            },
+            heading,
+        }
+    }
+
+    /// The patch's fate: ground (`Some(true)`), nonground (`Some(false)`) or a candidate for
+    /// temporal ground revert (`None`). An upright, not elevated patch of the rings of interest
+    /// adds its elevation and flatness to the adaptive state's samples and to the ring's.
+    fn fate(
+        &self,
+        p: &PatchworkParams,
+        st: &mut AdaptiveState,
+        concentric_idx: usize,
+        ringwise_flatness: &mut Vec<f64>,
+    ) -> Option<bool> {
+        let is_upright = self.uprightness > p.uprightness_thr;
+        let is_near_zone = concentric_idx < p.num_rings_of_interest;
+        let is_heading_outside = self.heading < 0.0;
+        let (mut is_not_elevated, mut is_flat) = (false, false);
+        if is_near_zone {
+            is_not_elevated = self.elevation < st.elevation_thr[concentric_idx];
+            is_flat = self.flatness < st.flatness_thr[concentric_idx];
+        }
+        if is_upright && is_not_elevated && is_near_zone {
+            st.update_elevation[concentric_idx].push(self.elevation);
+            st.update_flatness[concentric_idx].push(self.flatness);
+            ringwise_flatness.push(self.flatness);
+        }
+        if !is_upright {
+            Some(false)
+        } else if !is_near_zone {
+            Some(true)
+        } else if !is_heading_outside {
+            Some(false)
+        } else if is_not_elevated || is_flat {
+            Some(true)
+        } else {
+            None
+        }
     }
 }
 

@@ -55,12 +55,47 @@ pub fn annotation_token(sample: &str, index: usize) -> String {
     format!("{sample}_{index}")
 }
 
+/// The channels met so far (with their modality) and the calibrations written, across clips.
+#[derive(Default)]
+struct SensorsSeen {
+    sensors: BTreeSet<(String, &'static str)>,
+    calibrated: BTreeSet<String>,
+}
+
 impl OmniHdDb {
-    /// Builds the TruckScenes view (module doc).
+    /// Builds the TruckScenes view (module doc): samples, then per clip its scene row and its
+    /// chain's sample_data, the sensors, ego poses and motion, then the annotations.
     pub fn truckscenes_view(&self) -> Result<OmniHdView, DatasetError> {
-        let t = &self.tables;
         let mut out = ts::Tables::default();
-        // Scenes in order of first appearance.
+        let (scenes, scene_samples) = self.sample_rows(&mut out)?;
+        let mut seen = SensorsSeen::default();
+        for &scene in &scenes {
+            self.clip_rows(scene, &scene_samples[scene], &mut seen, &mut out)?;
+        }
+        out.sensor = seen
+            .sensors
+            .into_iter()
+            .map(|(channel, modality)| ts::Sensor {
+                token: channel.clone(),
+                channel,
+                modality: modality.into(),
+            })
+            .collect();
+        self.ego_rows(&mut out)?;
+        let box_ego = self.annotation_rows(&mut out)?;
+        Ok(OmniHdView {
+            tables: out,
+            box_ego,
+        })
+    }
+
+    /// The sample rows; the clips in order of first appearance and each clip's sample rows.
+    #[allow(clippy::type_complexity)]
+    fn sample_rows(
+        &self,
+        out: &mut ts::Tables,
+    ) -> Result<(Vec<&str>, HashMap<&str, Vec<usize>>), DatasetError> {
+        let t = &self.tables;
         let mut scenes: Vec<&str> = Vec::new();
         let mut scene_samples: HashMap<&str, Vec<usize>> = HashMap::new();
         for (i, s) in t.sample.iter().enumerate() {
@@ -91,203 +126,219 @@ impl OmniHdDb {
                 next: s.next.clone(),
             });
         }
+        Ok((scenes, scene_samples))
+    }
 
-        let mut sensors: BTreeSet<(String, &'static str)> = BTreeSet::new();
-        let mut calibrated: BTreeSet<String> = BTreeSet::new();
-        for &scene in &scenes {
-            let rows = &scene_samples[scene];
-            let heads: Vec<usize> = rows
+    /// One clip: its scene row, then a sample_data row per reading of its sync chain.
+    fn clip_rows(
+        &self,
+        scene: &str,
+        rows: &[usize],
+        seen: &mut SensorsSeen,
+        out: &mut ts::Tables,
+    ) -> Result<(), DatasetError> {
+        let (first, last) = self.clip_ends(scene, rows)?;
+        out.scene.push(ts::Scene {
+            token: scene.into(),
+            name: scene.into(),
+            description: self.description(scene),
+            log_token: String::new(),
+            nbr_samples: rows.len(),
+            first_sample_token: first.clone(),
+            last_sample_token: last,
+            weather_annotation_token: None,
+        });
+        let chain = self.sync_chain(&first)?;
+        let t = &self.tables;
+        let on_chain: BTreeSet<&str> = chain.iter().map(|r| r.token.as_str()).collect();
+        if let Some(&i) = rows
+            .iter()
+            .find(|&&i| !on_chain.contains(t.sample[i].token.as_str()))
+        {
+            return Err(invalid(
+                "sample",
+                &t.sample[i].token,
+                format!("is not on the sample_data chain of its clip {scene}"),
+            ));
+        }
+        let mut key_sample = first;
+        let mut last_of: HashMap<String, usize> = HashMap::new();
+        for r in chain {
+            let is_key = self.index.sample.contains_key(&r.token);
+            if is_key {
+                key_sample = r.token.clone();
+            }
+            let readings = r
+                .lidar
                 .iter()
-                .copied()
-                .filter(|&i| t.sample[i].prev.is_empty())
-                .collect();
-            let [head] = heads.as_slice() else {
-                return Err(invalid(
-                    "sample",
-                    &t.sample[rows[0]].token,
-                    format!(
-                        "clip {scene} has {} samples without prev (one expected)",
-                        heads.len()
-                    ),
-                ));
-            };
-            let first = t.sample[*head].token.clone();
-            let mut last = first.clone();
-            let mut steps = 0;
-            while let Some(n) =
-                Some(&t.sample[self.index.sample[&last]].next).filter(|n| !n.is_empty())
-            {
-                steps += 1;
-                if steps > rows.len() {
-                    return Err(invalid("sample", &last, "next links form a cycle".into()));
-                }
-                last = n.clone();
-            }
-            out.scene.push(ts::Scene {
-                token: scene.into(),
-                name: scene.into(),
-                description: self.description(scene),
-                log_token: String::new(),
-                nbr_samples: rows.len(),
-                first_sample_token: first.clone(),
-                last_sample_token: last,
-                weather_annotation_token: None,
-            });
-            // The clip's sync chain, from its head to its tail.
-            let mut tok = first.clone();
-            let mut guard = 0;
-            loop {
-                let r = self.sync(&tok).expect("checked reference");
-                if r.prev.is_empty() {
-                    break;
-                }
-                guard += 1;
-                if guard > t.sample_data.len() {
-                    return Err(invalid(
+                .map(|(c, p)| (c, p, "lidar"))
+                .chain(r.radars.iter().map(|(c, p)| (c, p, "radar")));
+            for (channel, path, modality) in readings {
+                let pose_tok = r.ego_pose.get(channel).ok_or_else(|| {
+                    invalid(
                         "sample_data",
-                        &tok,
-                        "prev links form a cycle".into(),
-                    ));
-                }
-                tok = r.prev.clone();
-            }
-            let mut chain: Vec<&SyncRecord> = Vec::new();
-            loop {
-                let r = self.sync(&tok).expect("checked reference");
-                chain.push(r);
-                if chain.len() > t.sample_data.len() {
-                    return Err(invalid(
-                        "sample_data",
-                        &tok,
-                        "next links form a cycle".into(),
-                    ));
-                }
-                if r.next.is_empty() {
-                    break;
-                }
-                tok = r.next.clone();
-            }
-            let on_chain: BTreeSet<&str> = chain.iter().map(|r| r.token.as_str()).collect();
-            if let Some(&i) = rows
-                .iter()
-                .find(|&&i| !on_chain.contains(t.sample[i].token.as_str()))
-            {
-                return Err(invalid(
-                    "sample",
-                    &t.sample[i].token,
-                    format!("is not on the sample_data chain of its clip {scene}"),
-                ));
-            }
-            let mut key_sample = first.clone();
-            let mut last_of: HashMap<String, usize> = HashMap::new();
-            for r in chain {
-                let is_key = self.index.sample.contains_key(&r.token);
-                if is_key {
-                    key_sample = r.token.clone();
-                }
-                let readings = r
-                    .lidar
-                    .iter()
-                    .map(|(c, p)| (c, p, "lidar"))
-                    .chain(r.radars.iter().map(|(c, p)| (c, p, "radar")));
-                for (channel, path, modality) in readings {
-                    let pose_tok = r.ego_pose.get(channel).ok_or_else(|| {
-                        invalid(
-                            "sample_data",
-                            &r.token,
-                            format!("ego_pose has no entry for channel {channel}"),
-                        )
-                    })?;
-                    let key = pose_key(scene, pose_tok);
-                    if !self.index.ego_pose.contains_key(&key) {
-                        return Err(DatasetError::DanglingToken {
-                            table: "sample_data",
-                            token: r.token.clone(),
-                            field: "ego_pose",
-                            target: "ego_pose",
-                            missing: key,
-                        });
-                    }
-                    let timestamp = if modality == "lidar" {
-                        record_time("sample_data", &r.token, r.timestamp)?
-                    } else {
-                        let stem = std::path::Path::new(path)
-                            .file_stem()
-                            .and_then(|s| s.to_str())
-                            .unwrap_or("");
-                        stem.parse().map_err(|_| {
-                            invalid(
-                                "sample_data",
-                                &r.token,
-                                format!(
-                                    "radar file {path:?}: its stem is not a timestamp (microseconds)"
-                                ),
-                            )
-                        })?
-                    };
-                    let cs = format!("{scene}_{channel}");
-                    if calibrated.insert(cs.clone()) {
-                        let (translation, rotation) = if modality == "lidar" {
-                            ([0.0; 3], [1.0, 0.0, 0.0, 0.0])
-                        } else {
-                            let cal = &t.sensor_calibration[self.index.sensor_calibration[scene]];
-                            let m = cal
-                                .calib
-                                .get(channel)
-                                .and_then(|c| c.radar2ego.as_ref())
-                                .ok_or_else(|| {
-                                    invalid(
-                                        "sensor_calibration",
-                                        scene,
-                                        format!("has no calib.{channel}.radar2ego"),
-                                    )
-                                })?;
-                            rigid_from_matrix(m).expect("checked on open")
-                        };
-                        out.calibrated_sensor.push(ts::CalibratedSensor {
-                            token: cs.clone(),
-                            sensor_token: channel.clone(),
-                            translation,
-                            rotation,
-                            camera_intrinsic: Vec::new(),
-                        });
-                    }
-                    sensors.insert((channel.clone(), modality));
-                    let token = format!("{}_{channel}", r.token);
-                    let row = out.sample_data.len();
-                    let prev = match last_of.insert(channel.clone(), row) {
-                        Some(p) => {
-                            out.sample_data[p].next = token.clone();
-                            out.sample_data[p].token.clone()
-                        }
-                        None => String::new(),
-                    };
-                    out.sample_data.push(ts::SampleData {
-                        token,
-                        sample_token: key_sample.clone(),
-                        ego_pose_token: key,
-                        calibrated_sensor_token: cs,
-                        filename: path.clone(),
-                        fileformat: "bin".into(),
-                        width: 0,
-                        height: 0,
-                        timestamp,
-                        is_key_frame: is_key,
-                        prev,
-                        next: String::new(),
+                        &r.token,
+                        format!("ego_pose has no entry for channel {channel}"),
+                    )
+                })?;
+                let key = pose_key(scene, pose_tok);
+                if !self.index.ego_pose.contains_key(&key) {
+                    return Err(DatasetError::DanglingToken {
+                        table: "sample_data",
+                        token: r.token.clone(),
+                        field: "ego_pose",
+                        target: "ego_pose",
+                        missing: key,
                     });
                 }
+                let timestamp = reading_time(r, path, modality)?;
+                let cs = format!("{scene}_{channel}");
+                if seen.calibrated.insert(cs.clone()) {
+                    out.calibrated_sensor
+                        .push(self.calibrated_sensor(scene, channel, modality, &cs)?);
+                }
+                seen.sensors.insert((channel.clone(), modality));
+                let token = format!("{}_{channel}", r.token);
+                let row = out.sample_data.len();
+                let prev = match last_of.insert(channel.clone(), row) {
+                    Some(p) => {
+                        out.sample_data[p].next = token.clone();
+                        out.sample_data[p].token.clone()
+                    }
+                    None => String::new(),
+                };
+                out.sample_data.push(ts::SampleData {
+                    token,
+                    sample_token: key_sample.clone(),
+                    ego_pose_token: key,
+                    calibrated_sensor_token: cs,
+                    filename: path.clone(),
+                    fileformat: "bin".into(),
+                    width: 0,
+                    height: 0,
+                    timestamp,
+                    is_key_frame: is_key,
+                    prev,
+                    next: String::new(),
+                });
             }
         }
-        out.sensor = sensors
-            .into_iter()
-            .map(|(channel, modality)| ts::Sensor {
-                token: channel.clone(),
-                channel,
-                modality: modality.into(),
-            })
-            .collect();
+        Ok(())
+    }
 
+    /// A clip's first and last sample tokens: its one sample without `prev`, followed by its
+    /// `next` links (a cycle is an error).
+    fn clip_ends(&self, scene: &str, rows: &[usize]) -> Result<(String, String), DatasetError> {
+        let t = &self.tables;
+        let heads: Vec<usize> = rows
+            .iter()
+            .copied()
+            .filter(|&i| t.sample[i].prev.is_empty())
+            .collect();
+        let [head] = heads.as_slice() else {
+            return Err(invalid(
+                "sample",
+                &t.sample[rows[0]].token,
+                format!(
+                    "clip {scene} has {} samples without prev (one expected)",
+                    heads.len()
+                ),
+            ));
+        };
+        let first = t.sample[*head].token.clone();
+        let mut last = first.clone();
+        let mut steps = 0;
+        while let Some(n) = Some(&t.sample[self.index.sample[&last]].next).filter(|n| !n.is_empty())
+        {
+            steps += 1;
+            if steps > rows.len() {
+                return Err(invalid("sample", &last, "next links form a cycle".into()));
+            }
+            last = n.clone();
+        }
+        Ok((first, last))
+    }
+
+    /// The sync chain through the record `tok`, from its head to its tail (a cycle either way
+    /// is an error).
+    fn sync_chain(&self, tok: &str) -> Result<Vec<&SyncRecord>, DatasetError> {
+        let t = &self.tables;
+        let mut tok = tok.to_string();
+        let mut guard = 0;
+        loop {
+            let r = self.sync(&tok).expect("checked reference");
+            if r.prev.is_empty() {
+                break;
+            }
+            guard += 1;
+            if guard > t.sample_data.len() {
+                return Err(invalid(
+                    "sample_data",
+                    &tok,
+                    "prev links form a cycle".into(),
+                ));
+            }
+            tok = r.prev.clone();
+        }
+        let mut chain: Vec<&SyncRecord> = Vec::new();
+        loop {
+            let r = self.sync(&tok).expect("checked reference");
+            chain.push(r);
+            if chain.len() > t.sample_data.len() {
+                return Err(invalid(
+                    "sample_data",
+                    &tok,
+                    "next links form a cycle".into(),
+                ));
+            }
+            if r.next.is_empty() {
+                break;
+            }
+            tok = r.next.clone();
+        }
+        Ok(chain)
+    }
+
+    /// The calibrated_sensor row `cs` of a clip's channel: a radar's `radar2ego`, identity for
+    /// the LiDAR.
+    fn calibrated_sensor(
+        &self,
+        scene: &str,
+        channel: &str,
+        modality: &str,
+        cs: &str,
+    ) -> Result<ts::CalibratedSensor, DatasetError> {
+        let t = &self.tables;
+        let (translation, rotation) = if modality == "lidar" {
+            ([0.0; 3], [1.0, 0.0, 0.0, 0.0])
+        } else {
+            let cal = &t.sensor_calibration[self.index.sensor_calibration[scene]];
+            let m = cal
+                .calib
+                .get(channel)
+                .and_then(|c| c.radar2ego.as_ref())
+                .ok_or_else(|| {
+                    invalid(
+                        "sensor_calibration",
+                        scene,
+                        format!("has no calib.{channel}.radar2ego"),
+                    )
+                })?;
+            rigid_from_matrix(m).expect("checked on open")
+        };
+        Ok(ts::CalibratedSensor {
+            token: cs.to_string(),
+            sensor_token: channel.to_string(),
+            translation,
+            rotation,
+            camera_intrinsic: Vec::new(),
+        })
+    }
+
+    /// The ego_pose rows (every pose) and the ego_motion_chassis rows (one per IMU record,
+    /// attitude from the pose with the same key).
+    fn ego_rows(&self, out: &mut ts::Tables) -> Result<(), DatasetError> {
+        let t = &self.tables;
         let mut attitude: HashMap<String, [f64; 3]> = HashMap::new();
         for p in &t.ego_pose {
             let key = pose_key(&p.scene_token, &p.token);
@@ -325,15 +376,13 @@ impl OmniHdDb {
                 roll_rate: m.gyro_xyz[0],
             });
         }
+        Ok(())
+    }
 
-        // Annotations, in sample table order.
-        let mut box_ego = Vec::new();
-        let mut categories: BTreeSet<&str> = BTreeSet::new();
-        let mut visibilities: BTreeSet<String> = BTreeSet::new();
-        let mut instances: HashMap<String, usize> = HashMap::new();
-        // Per sample: track id -> annotation token.
-        let mut by_id: HashMap<&str, HashMap<String, String>> = HashMap::new();
-        for s in &t.sample {
+    /// Per sample: each track id's annotation token (an id twice in a sample is an error).
+    fn track_ids(&self) -> Result<HashMap<&str, HashMap<String, String>>, DatasetError> {
+        let mut by_id = HashMap::new();
+        for s in &self.tables.sample {
             let mut ids = HashMap::new();
             for (i, b) in self.boxes(&s.token).iter().enumerate() {
                 if ids
@@ -347,33 +396,53 @@ impl OmniHdDb {
                     ));
                 }
             }
-            by_id.insert(&s.token, ids);
+            by_id.insert(s.token.as_str(), ids);
         }
+        Ok(by_id)
+    }
+
+    /// The keyframe LiDAR ego pose of sample `s` (the annotations' frame).
+    fn annotation_pose(
+        &self,
+        s: &super::tables::Sample,
+    ) -> Result<crate::geometry::Pose, DatasetError> {
+        let sync = self.sync(&s.token).expect("checked reference");
+        let pose_tok = sync.ego_pose.get(LIDAR_CHANNEL).ok_or_else(|| {
+            invalid(
+                "sample_data",
+                &s.token,
+                format!("ego_pose has no entry for {LIDAR_CHANNEL} (annotations need it)"),
+            )
+        })?;
+        let key = pose_key(&s.scene_token, pose_tok);
+        let Some(&pi) = self.index.ego_pose.get(&key) else {
+            return Err(DatasetError::DanglingToken {
+                table: "sample_data",
+                token: s.token.clone(),
+                field: "ego_pose",
+                target: "ego_pose",
+                missing: key,
+            });
+        };
+        let (tr, rot) = rigid_from_matrix(&self.tables.ego_pose[pi].pose).expect("checked on open");
+        Ok(pose_from(tr, rot))
+    }
+
+    /// The sample_annotation, instance, category and visibility rows, in sample table order;
+    /// the boxes in the ego frame, one per sample_annotation row.
+    fn annotation_rows(&self, out: &mut ts::Tables) -> Result<Vec<Box3>, DatasetError> {
+        let t = &self.tables;
+        let mut box_ego = Vec::new();
+        let mut categories: BTreeSet<&str> = BTreeSet::new();
+        let mut visibilities: BTreeSet<String> = BTreeSet::new();
+        let mut instances: HashMap<String, usize> = HashMap::new();
+        let by_id = self.track_ids()?;
         for s in &t.sample {
             let boxes = self.boxes(&s.token);
             if boxes.is_empty() {
                 continue;
             }
-            let sync = self.sync(&s.token).expect("checked reference");
-            let pose_tok = sync.ego_pose.get(LIDAR_CHANNEL).ok_or_else(|| {
-                invalid(
-                    "sample_data",
-                    &s.token,
-                    format!("ego_pose has no entry for {LIDAR_CHANNEL} (annotations need it)"),
-                )
-            })?;
-            let key = pose_key(&s.scene_token, pose_tok);
-            let Some(&pi) = self.index.ego_pose.get(&key) else {
-                return Err(DatasetError::DanglingToken {
-                    table: "sample_data",
-                    token: s.token.clone(),
-                    field: "ego_pose",
-                    target: "ego_pose",
-                    missing: key,
-                });
-            };
-            let (tr, rot) = rigid_from_matrix(&t.ego_pose[pi].pose).expect("checked on open");
-            let global_from_ego = pose_from(tr, rot);
+            let global_from_ego = self.annotation_pose(s)?;
             let link = |tok: &str, id: &str| -> String {
                 by_id
                     .get(tok)
@@ -450,10 +519,7 @@ impl OmniHdDb {
                 description: "OmniHD visibility flag".into(),
             })
             .collect();
-        Ok(OmniHdView {
-            tables: out,
-            box_ego,
-        })
+        Ok(box_ego)
     }
 
     /// A clip's `meta` as TruckScenes-style tags, e.g. `weather.rainy;lighting.night`.
@@ -468,6 +534,24 @@ impl OmniHdDb {
             .collect::<Vec<_>>()
             .join(";")
     }
+}
+
+/// A reading's time: the sync record's for the LiDAR, the file stem for a radar (as the devkit).
+fn reading_time(r: &SyncRecord, path: &str, modality: &str) -> Result<i64, DatasetError> {
+    if modality == "lidar" {
+        return record_time("sample_data", &r.token, r.timestamp);
+    }
+    let stem = std::path::Path::new(path)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("");
+    stem.parse().map_err(|_| {
+        invalid(
+            "sample_data",
+            &r.token,
+            format!("radar file {path:?}: its stem is not a timestamp (microseconds)"),
+        )
+    })
 }
 
 fn category_token(name: &str) -> String {

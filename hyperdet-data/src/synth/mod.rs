@@ -30,11 +30,13 @@
 pub mod agents;
 pub mod annotate;
 pub mod calibration;
+pub mod clock;
 pub mod ego;
 pub mod layout;
 pub mod lidar;
 pub mod materials;
 pub mod motion;
+pub mod omnihd_readings;
 pub mod omnihd_writer;
 pub mod preset;
 pub mod radar;
@@ -336,7 +338,7 @@ fn write_all(
             .scene
             .iter()
             .enumerate()
-            .map(|(i, sc)| (sc.name.clone(), omnihd_writer::clip_token(i)))
+            .map(|(i, sc)| (sc.name.clone(), omnihd_readings::clip_token(i)))
             .collect();
         oh.scene_split = splits
             .iter()

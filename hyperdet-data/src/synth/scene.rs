@@ -17,6 +17,7 @@
 
 use super::annotate::{self, KeyBox};
 use super::calibration::{Calibration, calibrations};
+use super::clock::{reading_times, reference_lidar, scene_t0};
 use super::lidar::{LidarSweep, ray_directions};
 use super::preset::{OutputFormat, Preset};
 use super::radar::RadarSweep;
@@ -32,19 +33,10 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use std::path::Path;
 
-/// First timestamp of the synthetic world (Unix microseconds, 2023-09-18).
-pub const T0_US: i64 = 1_695_000_000_000_000;
-/// Scenes are an hour apart, so their timestamps never interleave.
-pub const SCENE_SPACING_US: i64 = 3_600_000_000;
 /// Global (UTM zone 32U-like) origin of scene 0; scene `i` sits 5 km further east per index.
 pub const ORIGIN: [f64; 3] = [690_000.0, 5_335_000.0, 150.0];
 /// Actors farther than this from the ego are left out of a reading's occluders.
 const DYNAMIC_RADIUS: f64 = 260.0;
-
-/// First timestamp of scene `scene`.
-pub fn scene_t0(scene: usize) -> i64 {
-    T0_US + scene as i64 * SCENE_SPACING_US
-}
 
 /// Global origin of scene `scene`.
 pub fn scene_origin(scene: usize) -> [f64; 3] {
@@ -141,7 +133,7 @@ fn timelines(p: &Preset) -> Vec<(Vec<i64>, Vec<usize>)> {
         let mut times = make(m.phase_ms, p.radar.rate_hz);
         if p.format == OutputFormat::Omnihd {
             // Only readings that fall into a sync record of the LiDAR's cycle are written.
-            times.retain(|&t| super::omnihd_writer::sync_slot(p, t).is_some());
+            times.retain(|&t| super::omnihd_readings::sync_slot(p, t).is_some());
         }
         let keys = sample_t.iter().map(|&t| nearest(&times, t)).collect();
         out.push((times, keys));
@@ -159,26 +151,6 @@ fn timelines(p: &Preset) -> Vec<(Vec<i64>, Vec<usize>)> {
     out
 }
 
-/// Reading times (us from the scene start) of a sensor with phase `phase_ms` at `rate` Hz, up
-/// to `end`.
-pub fn reading_times(phase_ms: f64, rate: f64, end: i64) -> Vec<i64> {
-    let period = (1e6 / rate).round() as i64;
-    let phase = (phase_ms * 1000.0).round() as i64;
-    (0..)
-        .map(|i| phase + i * period)
-        .take_while(|&x| x <= end)
-        .collect()
-}
-
-/// The reference LiDAR's mount ([`Preset::reference_channel`]).
-pub fn reference_lidar(p: &Preset) -> &super::preset::LidarMount {
-    p.lidar
-        .sensors
-        .iter()
-        .find(|m| m.channel == p.reference_channel())
-        .expect("validated: the reference LiDAR exists")
-}
-
 /// Simulates scene `scene` of `world` and writes its point files under `root`.
 pub fn simulate(
     preset: &Preset,
@@ -190,7 +162,7 @@ pub fn simulate(
     let tok = Tokens::new(preset.seed, scene);
     let cal = calibrations(preset);
     if preset.format == OutputFormat::Omnihd {
-        super::omnihd_writer::create_dirs(root, &cal, scene)?;
+        super::omnihd_readings::create_dirs(root, &cal, scene)?;
     }
     let n_radar = preset.radar.sensors.len();
     let lines = timelines(preset);
@@ -560,7 +532,7 @@ fn annotation_rows(
 }
 
 /// The point file of a reading, relative to the root: [`file_name`] (TruckScenes) or
-/// [`super::omnihd_writer::reading_path`] (OmniHD-Scenes).
+/// [`super::omnihd_readings::reading_path`] (OmniHD-Scenes).
 pub fn reading_path(
     preset: &Preset,
     scene: usize,
@@ -570,8 +542,8 @@ pub fn reading_path(
 ) -> String {
     match preset.format {
         OutputFormat::Truckscenes => file_name(&c.channel, is_key, ts),
-        OutputFormat::Omnihd => super::omnihd_writer::reading_path(
-            &super::omnihd_writer::clip_token(scene),
+        OutputFormat::Omnihd => super::omnihd_readings::reading_path(
+            &super::omnihd_readings::clip_token(scene),
             &c.channel,
             c.modality,
             ts,
@@ -640,8 +612,13 @@ fn run_job(
         let det = sweep.run(&mut rng);
         if omnihd {
             let v = sensor_pose.rotation.inverse() * Vector3::from(sweep.v_sensor);
-            let enc =
-                super::omnihd_writer::encode_radar(&det, preset, mount, [v.x, v.y, v.z], &mut rng);
+            let enc = super::omnihd_readings::encode_radar(
+                &det,
+                preset,
+                mount,
+                [v.x, v.y, v.z],
+                &mut rng,
+            );
             (enc.valid_xyz, false, enc.bytes, det.len())
         } else {
             let cloud = RadarCloud {
@@ -669,7 +646,7 @@ fn run_job(
         };
         let cloud = sweep.run(&mut rng);
         if omnihd {
-            let (xyz, bytes) = super::omnihd_writer::encode_lidar(&cloud, &ego_from_sensor);
+            let (xyz, bytes) = super::omnihd_readings::encode_lidar(&cloud, &ego_from_sensor);
             let n = xyz.len();
             (xyz, true, bytes, n)
         } else {

@@ -5,10 +5,16 @@ use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, activation};
 
+use std::sync::Arc;
+
+use super::ModelError;
+use crate::sample::POINT_FEATURES;
+use crate::sparse::Sites;
 use crate::sparse::norm::batch_norm_rows;
 use crate::sparse::{
     SparseBatchNorm, SparseBatchNormConfig, SparseConv, SparseConvConfig, SparseError, SparseTensor,
 };
+use crate::voxel::Voxels;
 
 /// OpenPCDet's head bias init for the heatmap (`init_bias = -2.19`: prior 0.1).
 pub const HM_BIAS_INIT: f32 = -2.19;
@@ -259,4 +265,20 @@ impl RowGroupHead {
         let reg = Tensor::cat(self.reg.iter().map(|h| h.forward(x.clone())).collect(), 1);
         (hm, reg)
     }
+}
+
+/// The voxels as a sparse tensor (features `[N, 6]`): both detectors' input.
+pub(crate) fn input_tensor(
+    voxels: &Voxels,
+    device: &Device,
+) -> Result<SparseTensor<3>, ModelError> {
+    if voxels.is_empty() {
+        return Err(ModelError::NoVoxels);
+    }
+    let sites = Sites::from_bzyx(&voxels.rows, voxels.shape, voxels.batch_size)?;
+    let f = Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(voxels.features.clone(), [voxels.len(), POINT_FEATURES]),
+        device,
+    );
+    Ok(SparseTensor::new(f, Arc::new(sites))?)
 }

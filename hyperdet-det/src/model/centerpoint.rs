@@ -12,9 +12,8 @@ use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfi
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::{Device, Tensor, activation};
 
-use super::blocks::{ConvBnRelu, HM_BIAS_INIT, REG_OUTPUTS, Stage, input_and_stages};
+use super::blocks::{ConvBnRelu, HM_BIAS_INIT, REG_OUTPUTS, Stage, input_and_stages, input_tensor};
 use super::config::{DetectorConfig, centerpoint_depth};
-use super::voxelnext::input_tensor;
 use super::{BevCells, HeadOutput, ModelError, NetOutput};
 use crate::sparse::{ConvKind, SparseConvConfig};
 use crate::voxel::Voxels;

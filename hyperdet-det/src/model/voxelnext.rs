@@ -6,16 +6,13 @@
 //! dropped and coinciding sites summed (the sparse BEV map); a regular sparse 2D conv (k3) + BN
 //! + ReLU, a submanifold 2D conv (k3, bias) + BN + ReLU; then per class group 1x1 heads.
 
-use std::sync::Arc;
-
 use burn::module::Module;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 
-use super::blocks::{ConvBnRelu, RowGroupHead, Stage, input_and_stages};
+use super::blocks::{ConvBnRelu, RowGroupHead, Stage, input_and_stages, input_tensor};
 use super::config::DetectorConfig;
 use super::{BevCells, HeadOutput, ModelError, NetOutput};
-use crate::sample::POINT_FEATURES;
-use crate::sparse::{ConvKind, Sites, SparseConvConfig, SparseTensor, merge_to_bev};
+use crate::sparse::{ConvKind, SparseConvConfig, merge_to_bev};
 use crate::voxel::Voxels;
 
 #[derive(Module, Debug)]
@@ -112,20 +109,4 @@ impl VoxelNeXt {
             heads,
         })
     }
-}
-
-/// The voxels as a sparse tensor (features `[N, 6]`).
-pub(crate) fn input_tensor(
-    voxels: &Voxels,
-    device: &Device,
-) -> Result<SparseTensor<3>, ModelError> {
-    if voxels.is_empty() {
-        return Err(ModelError::NoVoxels);
-    }
-    let sites = Sites::from_bzyx(&voxels.rows, voxels.shape, voxels.batch_size)?;
-    let f = Tensor::<2>::from_data(
-        burn::tensor::TensorData::new(voxels.features.clone(), [voxels.len(), POINT_FEATURES]),
-        device,
-    );
-    Ok(SparseTensor::new(f, Arc::new(sites))?)
 }

@@ -233,7 +233,7 @@ pub struct ExperimentFile {
     pub device: Option<crate::device::DeviceChoice>,
     /// Resources of the jobs of `--executor slurm` (docs/reproduce.md); not part of any key.
     #[serde(default)]
-    pub slurm: Option<super::slurm::SlurmSection>,
+    pub slurm: Option<super::slurm_section::SlurmSection>,
 }
 
 fn default_work() -> PathBuf {

@@ -15,6 +15,7 @@ pub mod figures_out;
 pub mod lock;
 pub mod plan;
 pub mod slurm;
+pub mod slurm_section;
 pub mod tables;
 
 use anyhow::{Context, Result, bail};
