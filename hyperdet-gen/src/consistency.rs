@@ -104,23 +104,40 @@ impl ConsistencyConfig {
         taus: &[f64],
         rng: &mut impl Rng,
     ) -> Result<Sampled, NetError> {
-        if taus
-            .iter()
-            .any(|&t| !(t > self.sigma_min && t < self.sigma_max))
-            || taus.windows(2).any(|w| w[1] >= w[0])
-        {
+        check_taus(taus, self.sigma_min, self.sigma_max)?;
+        let d = cond.device();
+        let z: Vec<Tensor<4>> = (0..=taus.len())
+            .map(|_| noise::normal(cond.dims(), rng, &d))
+            .collect();
+        self.sample_multistep_from(net, cond, views, taus, z)
+    }
+
+    /// [`Self::sample_multistep`] from the unit Gaussian noise given by the caller (the
+    /// condition's shape each): `z[0]` for the first step, `z[i + 1]` for `taus[i]`.
+    pub fn sample_multistep_from<N: ConditionalNet>(
+        &self,
+        net: &N,
+        cond: Tensor<4>,
+        views: &[usize],
+        taus: &[f64],
+        z: Vec<Tensor<4>>,
+    ) -> Result<Sampled, NetError> {
+        check_taus(taus, self.sigma_min, self.sigma_max)?;
+        if z.len() != 1 + taus.len() {
             return Err(NetError::Argument(format!(
-                "multi-step taus must decrease inside (sigma_min, sigma_max): {taus:?}"
+                "multi-step sampling with {} taus takes {} noise tensors, got {}",
+                taus.len(),
+                1 + taus.len(),
+                z.len()
             )));
         }
         let b = views.len();
-        let d = cond.device();
-        let z = noise::normal(cond.dims(), rng, &d);
         let smax = self.sigma_max;
-        let mut x = self.consistency_fn(net, z * smax, &vec![smax; b], cond.clone(), views)?;
-        for &tau in taus {
+        let mut z = z.into_iter();
+        let z0 = z.next().expect("one noise tensor at least");
+        let mut x = self.consistency_fn(net, z0 * smax, &vec![smax; b], cond.clone(), views)?;
+        for (&tau, z) in taus.iter().zip(z) {
             x = x.clamp(-1.0, 1.0);
-            let z = noise::normal(cond.dims(), rng, &d);
             let xt = x + z * (tau * tau - self.sigma_min * self.sigma_min).sqrt();
             x = self.consistency_fn(net, xt, &vec![tau; b], cond.clone(), views)?;
         }
@@ -238,4 +255,16 @@ impl ConsistencyConfig {
         };
         Ok((pred - goal).powi_scalar(2).mean())
     }
+}
+
+/// Multi-step taus must decrease inside `(sigma_min, sigma_max)`.
+fn check_taus(taus: &[f64], sigma_min: f64, sigma_max: f64) -> Result<(), NetError> {
+    if taus.iter().any(|&t| !(t > sigma_min && t < sigma_max))
+        || taus.windows(2).any(|w| w[1] >= w[0])
+    {
+        return Err(NetError::Argument(format!(
+            "multi-step taus must decrease inside (sigma_min, sigma_max): {taus:?}"
+        )));
+    }
+    Ok(())
 }

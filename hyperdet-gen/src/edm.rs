@@ -240,6 +240,18 @@ impl EdmConfig {
         rng: &mut impl Rng,
     ) -> Result<Sampled, NetError> {
         let z = noise::normal(cond.dims(), rng, &cond.device());
+        self.sample_from(net, cond, views, z)
+    }
+
+    /// [`Self::sample`] from the unit Gaussian noise `z` (the condition's shape) given by the
+    /// caller, e.g. drawn per keyframe: `x_0 = sigma_max z`, then Heun.
+    pub fn sample_from<N: ConditionalNet>(
+        &self,
+        net: &N,
+        cond: Tensor<4>,
+        views: &[usize],
+        z: Tensor<4>,
+    ) -> Result<Sampled, NetError> {
         let b = views.len();
         let den = |x: Tensor<4>, s: f64| self.denoise(net, x, &vec![s; b], cond.clone(), views);
         heun_sample(&den, z, &self.schedule())

@@ -125,6 +125,18 @@ impl FlowConfig {
         rng: &mut impl Rng,
     ) -> Result<Sampled, NetError> {
         let eps = noise::normal(cond.dims(), rng, &cond.device());
+        self.sample_from(net, cond, views, eps)
+    }
+
+    /// [`Self::sample`] from the unit Gaussian noise `eps` (the condition's shape) given by the
+    /// caller, e.g. drawn per keyframe.
+    pub fn sample_from<N: ConditionalNet>(
+        &self,
+        net: &N,
+        cond: Tensor<4>,
+        views: &[usize],
+        eps: Tensor<4>,
+    ) -> Result<Sampled, NetError> {
         let b = views.len();
         let field = |x: Tensor<4>, t: f64| self.velocity(net, x, &vec![t; b], cond.clone(), views);
         euler_sample(&field, eps, self.steps)

@@ -14,6 +14,7 @@
 //! - [`edm`]: EDM preconditioning, loss weighting, Karras schedule, Heun sampler (Karras et al. 2022);
 //! - [`flow`]: flow matching on the straight path, Euler sampler (Lipman et al. 2023);
 //! - [`consistency`]: consistency distillation to a one-step student (Song et al. 2023);
+//! - [`formulation`]: the three behind one type (loss, sampler from given noise, NFE, GFLOPs);
 //! - [`flops`]: analytic FLOP count of a UNet evaluation;
 //! - [`recovery`]: thresholded views -> voxels -> generated points with inherited attributes;
 //! - [`quality`]: generated foreground vs pseudo-radar target foreground (Table 3 metrics).
@@ -25,6 +26,7 @@ pub mod consistency;
 pub mod edm;
 pub mod flops;
 pub mod flow;
+pub mod formulation;
 pub mod noise;
 pub mod quality;
 pub mod recovery;

@@ -468,11 +468,17 @@ impl GenConfig {
         }))
     }
 
+    /// The formulation with its constants: what trains (its loss) and samples.
+    pub fn formulation(&self) -> hyperdet_gen::formulation::Formulation {
+        use hyperdet_gen::formulation::Formulation as F;
+        match self.formulation {
+            Formulation::Edm => F::Edm(self.edm.edm()),
+            Formulation::Flow => F::Flow(self.flow.flow()),
+        }
+    }
+
     /// Network evaluations per keyframe view for one sample.
     pub fn nfe(&self) -> usize {
-        match self.formulation {
-            Formulation::Edm => 2 * self.edm.steps - 1,
-            Formulation::Flow => self.flow.steps,
-        }
+        self.formulation().nfe()
     }
 }

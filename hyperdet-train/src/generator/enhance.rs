@@ -15,8 +15,7 @@ use hyperdet_data::Dataset;
 use hyperdet_data::cloud::{HyperCloud, Origin};
 use hyperdet_data::hash::fnv1a_hex;
 use hyperdet_data::refine::cache::{DatasetId, Previous, RefineKey};
-use hyperdet_gen::consistency::ConsistencyConfig;
-use hyperdet_gen::edm::Sampled;
+use hyperdet_gen::formulation::Formulation;
 use hyperdet_gen::quality::{FrameQuality, QualitySummary, frame_quality, summarize};
 use hyperdet_gen::recovery::{Filling, RecoveryConfig, recover, recover_batch};
 use hyperdet_gen::unet::ViewNets;
@@ -25,14 +24,12 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::config::{Formulation, GenConfig};
+use super::config::GenConfig;
 use super::data::{
     EnhanceEntry, EnhanceKey, EnhancedCache, GenFrame, GeneratorKey, load_frames, measured_only,
 };
 use super::distill::{Distill, DistillConfig};
-use super::train::{
-    checkpoint_path, init_net, keyframe_noise, load_sampler, sample_with, view_indices,
-};
+use super::train::{checkpoint_path, init_net, keyframe_noise, load_sampler, view_indices};
 use crate::run::progress::bar;
 
 /// Options of one [`enhance`] call.
@@ -85,18 +82,6 @@ fn median(v: Vec<f64>) -> Option<f64> {
     (!v.is_empty()).then(|| hyperdet_data::stats::median(&v))
 }
 
-/// How a generator samples.
-#[derive(Debug, Clone)]
-pub enum Sampler {
-    /// The trained model's own sampler (EDM Heun or flow-matching Euler).
-    Teacher,
-    /// A distilled consistency student: `f(smax z, smax)`, then one more step per `tau`.
-    Student {
-        cm: ConsistencyConfig,
-        taus: Vec<f64>,
-    },
-}
-
 /// A trained generator ready to sample: the (teacher's) config, the network, how it samples
 /// and the checkpoint it came from.
 pub struct Generator {
@@ -106,7 +91,9 @@ pub struct Generator {
     pub name: String,
     pub run_dir: PathBuf,
     pub net: ViewNets,
-    pub sampler: Sampler,
+    /// How it samples: the trained model's own sampler (EDM Heun or flow-matching Euler) or a
+    /// distilled consistency student's.
+    pub sampler: Formulation,
     pub checkpoint: PathBuf,
     /// The device the network was loaded on (sampling runs there).
     pub device: Device,
@@ -159,7 +146,7 @@ impl Generator {
         Self {
             name: d.cfg.name.clone(),
             run_dir: d.run_dir(),
-            sampler: Sampler::Student {
+            sampler: Formulation::Consistency {
                 cm: d.consistency(),
                 taus: d.cfg.sample.taus.clone(),
             },
@@ -175,9 +162,9 @@ impl Generator {
         Self {
             name: cfg.name.clone(),
             run_dir: cfg.run_dir(),
+            sampler: cfg.formulation(),
             cfg,
             net,
-            sampler: Sampler::Teacher,
             checkpoint,
             device: device.clone(),
         }
@@ -202,18 +189,12 @@ impl Generator {
 
     /// `edm`, `flow` or `consistency`.
     pub fn model(&self) -> &'static str {
-        match self.sampler {
-            Sampler::Teacher => self.cfg.formulation.name(),
-            Sampler::Student { .. } => "consistency",
-        }
+        self.sampler.name()
     }
 
     /// Network evaluations per view of one sample.
     pub fn nfe(&self) -> usize {
-        match &self.sampler {
-            Sampler::Teacher => self.cfg.nfe(),
-            Sampler::Student { taus, .. } => 1 + taus.len(),
-        }
+        self.sampler.nfe()
     }
 
     /// The key of the cache this generator writes for `ds`.
@@ -222,12 +203,12 @@ impl Generator {
             format!("reading generator checkpoint {}", self.checkpoint.display())
         })?;
         let cfg = &self.cfg;
-        let sampler = match (&self.sampler, cfg.formulation) {
-            (Sampler::Student { cm, taus }, _) => {
+        let sampler = match &self.sampler {
+            Formulation::Consistency { cm, taus } => {
                 serde_json::json!({ "consistency_steps": cm.steps, "ema": cm.ema, "taus": taus })
             }
-            (Sampler::Teacher, Formulation::Edm) => serde_json::to_value(&cfg.edm)?,
-            (Sampler::Teacher, Formulation::Flow) => serde_json::to_value(&cfg.flow)?,
+            Formulation::Edm(_) => serde_json::to_value(&cfg.edm)?,
+            Formulation::Flow(_) => serde_json::to_value(&cfg.flow)?,
         };
         Ok(EnhanceKey {
             source: RefineKey {
@@ -267,44 +248,27 @@ impl Generator {
     ) -> Result<(Vec<f32>, usize)> {
         let cfg = &self.cfg;
         let pixels = cfg.views.pixels();
-        let draws = match &self.sampler {
-            Sampler::Teacher => 1,
-            Sampler::Student { taus, .. } => 1 + taus.len(),
-        };
+        let draws = self.sampler.noise_draws();
         // Per keyframe: `draws` blocks of three views of unit noise.
         let per: Vec<Vec<f32>> = tokens
             .iter()
             .map(|t| keyframe_noise(t, cfg.sample.seed, draws * pixels))
             .collect();
         let block = 3 * pixels;
-        let noise_of = |d: usize| -> Vec<f32> {
-            per.iter()
-                .flat_map(|v| v[d * block..(d + 1) * block].iter().copied())
-                .collect()
-        };
         let dims = cond.shape;
+        // Draw d of the batch: each keyframe's block d, in keyframe order.
+        let z: Vec<Tensor<4>> = (0..draws)
+            .map(|d| {
+                let v: Vec<f32> = per
+                    .iter()
+                    .flat_map(|v| v[d * block..(d + 1) * block].iter().copied())
+                    .collect();
+                Tensor::<4>::from_data(TensorData::new(v, dims), device)
+            })
+            .collect();
         let c = Tensor::<4>::from_data(TensorData::new(cond.data, dims), device);
-        let s = match &self.sampler {
-            Sampler::Teacher => sample_with(cfg, &self.net, c, noise_of(0))?,
-            Sampler::Student { cm, taus } => {
-                let views = view_indices(dims[0] / 3);
-                let b = views.len();
-                let z =
-                    |d: usize| Tensor::<4>::from_data(TensorData::new(noise_of(d), dims), device);
-                let smax = cm.sigma_max;
-                let mut x =
-                    cm.consistency_fn(&self.net, z(0) * smax, &vec![smax; b], c.clone(), &views)?;
-                for (i, &tau) in taus.iter().enumerate() {
-                    let xt = x.clamp(-1.0, 1.0)
-                        + z(i + 1) * (tau * tau - cm.sigma_min * cm.sigma_min).sqrt();
-                    x = cm.consistency_fn(&self.net, xt, &vec![tau; b], c.clone(), &views)?;
-                }
-                Sampled {
-                    x: x.clamp(-1.0, 1.0),
-                    nfe: 1 + taus.len(),
-                }
-            }
-        };
+        let views = view_indices(dims[0] / 3);
+        let s = self.sampler.sample_from(&self.net, c, &views, z)?;
         let pred =
             s.x.into_data()
                 .convert::<f32>()

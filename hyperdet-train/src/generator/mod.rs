@@ -379,6 +379,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
     let views = train::view_indices(k);
     let unet = cfg.net.unet();
     let cost = hyperdet_gen::flops::unet_cost(&unet, r, true)?;
+    let formulation = cfg.formulation();
     let choice = DeviceChoice::resolve(a.device, cfg.device);
     let plain = crate::device::open(choice)?;
     eprintln!("device {}", crate::device::describe(choice, &plain));
@@ -419,8 +420,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         let opt = cfg.train.optimizer();
         let mut step_rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         Some(time(&mut || {
-            let l = train::loss(
-                &cfg,
+            let l = formulation.loss(
                 &model,
                 tensor(&x0v, &ad),
                 tensor(&cv, &ad),
@@ -445,7 +445,8 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         };
         Some(
             time(&mut || {
-                let s = train::sample_with(&cfg, &net, tensor(&cv, &plain), noise.clone())?;
+                let z = vec![tensor(&noise, &plain)];
+                let s = formulation.sample_from(&net, tensor(&cv, &plain), &views, z)?;
                 let _ = s.x.into_data();
                 Ok(())
             })? / k as f64,
@@ -459,7 +460,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         threads: rayon::current_num_threads(),
         params: cost.params,
         gflops_per_eval: cost.gflops(),
-        gflops_per_keyframe_sample: cost.gflops() * 3.0 * cfg.nfe() as f64,
+        gflops_per_keyframe_sample: formulation.gflops(&unet, r, 3)?,
         nfe: cfg.nfe(),
         eval_ms,
         train_step_ms,

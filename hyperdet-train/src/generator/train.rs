@@ -14,9 +14,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use hyperdet_data::Dataset;
 use hyperdet_data::hash::Fnv1a;
-use hyperdet_gen::edm::{Sampled, heun_sample};
-use hyperdet_gen::flow::euler_sample;
-use hyperdet_gen::unet::{ConditionalNet, ViewNets};
+use hyperdet_gen::unet::ViewNets;
 use hyperdet_gen::views::{ViewBatch, training_batch};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -24,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::config::{Formulation, GenConfig};
+use super::config::GenConfig;
 use super::data::load_frames;
 use crate::device::DeviceChoice;
 use crate::run::checkpoint::{self, Checkpoint, Position};
@@ -112,21 +110,6 @@ pub fn view_indices(k: usize) -> Vec<usize> {
     (0..3 * k).map(|i| i % 3).collect()
 }
 
-/// One training loss of the config's formulation.
-pub fn loss(
-    cfg: &GenConfig,
-    net: &ViewNets,
-    x0: Tensor<4>,
-    cond: Tensor<4>,
-    views: &[usize],
-    rng: &mut ChaCha8Rng,
-) -> Result<Tensor<1>> {
-    Ok(match cfg.formulation {
-        Formulation::Edm => cfg.edm.edm().loss(net, x0, cond, views, rng)?,
-        Formulation::Flow => cfg.flow.flow().loss(net, x0, cond, views, rng)?,
-    })
-}
-
 /// The initial noise of one keyframe's three views: `ChaCha8(seed ^ FNV-1a(token))`, so a
 /// keyframe's sample does not depend on which others share its batch.
 pub fn keyframe_noise(token: &str, seed: u64, pixels: usize) -> Vec<f32> {
@@ -136,34 +119,6 @@ pub fn keyframe_noise(token: &str, seed: u64, pixels: usize) -> Vec<f32> {
     (0..3 * pixels)
         .map(|_| hyperdet_gen::noise::standard_normal(&mut rng) as f32)
         .collect()
-}
-
-/// Samples the target views of keyframes from their condition images `cond` (`[3k, 1, R,
-/// R]`) with the formulation's sampler, starting from `noise` (`3k R R` unit Gaussian values).
-pub fn sample_with<N: ConditionalNet>(
-    cfg: &GenConfig,
-    net: &N,
-    cond: Tensor<4>,
-    noise: Vec<f32>,
-) -> Result<Sampled> {
-    let dims = cond.dims();
-    let device = cond.device();
-    let z = Tensor::<4>::from_data(TensorData::new(noise, dims), &device);
-    let views = view_indices(dims[0] / 3);
-    let b = views.len();
-    Ok(match cfg.formulation {
-        Formulation::Edm => {
-            let e = cfg.edm.edm();
-            let den = |x: Tensor<4>, s: f64| e.denoise(net, x, &vec![s; b], cond.clone(), &views);
-            heun_sample(&den, z, &e.schedule())?
-        }
-        Formulation::Flow => {
-            let f = cfg.flow.flow();
-            let field =
-                |x: Tensor<4>, t: f64| f.velocity(net, x, &vec![t; b], cond.clone(), &views);
-            euler_sample(&field, z, f.steps)?
-        }
-    })
 }
 
 /// Trains (or resumes) the generator of `cfg`.
@@ -238,6 +193,7 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
     let pb = bar(total as u64, opts.quiet, &cfg.name);
     pb.set_position(pos.step as u64);
     let optim = cfg.train.optimizer();
+    let formulation = cfg.formulation();
     let mut losses = Vec::new();
     let mut step_ms = Vec::new();
     let mut order: Vec<usize> = Vec::new();
@@ -260,7 +216,8 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
         let mut rng = batch_rng(cfg.train.seed, pos.epoch, pos.batch);
         let x0 = gather(&views.target, idx, &device);
         let cond = gather(&views.condition, idx, &device);
-        let l = loss(cfg, &model, x0, cond, &view_indices(idx.len()), &mut rng)
+        let l = formulation
+            .loss(&model, x0, cond, &view_indices(idx.len()), &mut rng)
             .with_context(|| format!("step {}", pos.step))?;
         let value = crate::run::test_loss(f64::from(l.clone().into_scalar::<f32>()), pos.step);
         if !value.is_finite() {
