@@ -5,6 +5,7 @@ pub mod config;
 pub mod data;
 pub mod train;
 
+use crate::run::train_loop::RunArgs;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use hyperdet_data::Dataset;
@@ -20,28 +21,16 @@ pub use train::{TrainOptions, TrainOutcome, detect_main, train};
 pub struct TrainDetArgs {
     /// Experiment config (TOML; see `experiments/`).
     pub config: PathBuf,
-    /// Start from scratch even if the run directory has a checkpoint.
-    #[arg(long)]
-    pub restart: bool,
     /// Skip the evaluation at the end.
     #[arg(long)]
     pub no_eval: bool,
-    /// Override `data.root`.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Override `out_dir`.
-    #[arg(long)]
-    pub out_dir: Option<PathBuf>,
-    /// Stop after this many steps in all (a checkpoint is written; rerun to resume).
-    #[arg(long)]
-    pub stop_after: Option<usize>,
-    /// Compute on this device (default: the config's `device`, else cpu).
-    #[arg(long, value_enum)]
-    pub device: Option<DeviceChoice>,
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
-pub fn train_det_main(a: &TrainDetArgs) -> Result<()> {
-    let mut cfg = ExperimentConfig::load(&a.config)?;
+pub fn train_det_main(args: &TrainDetArgs) -> Result<()> {
+    let a = &args.run;
+    let mut cfg = ExperimentConfig::load(&args.config)?;
     if let Some(d) = &a.data {
         cfg.data.root = d.clone();
     }
@@ -57,7 +46,7 @@ pub fn train_det_main(a: &TrainDetArgs) -> Result<()> {
         &TrainOptions {
             resume: !a.restart,
             stop_after_steps: a.stop_after,
-            no_eval: a.no_eval,
+            no_eval: args.no_eval,
             quiet: false,
         },
     )?;

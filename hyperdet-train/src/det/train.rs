@@ -24,7 +24,6 @@ use hyperdet_det::eval::{
 use hyperdet_det::model::{Detection, DetectorNet, decode};
 use hyperdet_det::sample::{DetSample, GtBox, PointFeatures};
 use rand::Rng;
-use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -35,8 +34,8 @@ use crate::device::DeviceChoice;
 use crate::run::checkpoint::{self, Checkpoint, Position};
 use crate::run::optim::{AdamState, step};
 use crate::run::progress::bar;
-use crate::run::scalars::Scalars;
-use crate::run::seed::{batch_rng, epoch_rng, seeded_init};
+use crate::run::seed::seeded_init;
+use crate::run::train_loop::{LoopPlan, StepReport, train_loop};
 
 /// The checkpoint group of the detector's tensors.
 pub const MODEL_GROUP: &str = "model";
@@ -138,7 +137,7 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
         eprintln!("device {}", crate::device::describe(choice, &plain));
     }
     let device = plain.autodiff();
-    let mut model = init_model(cfg, &device)?;
+    let model = init_model(cfg, &device)?;
     let classes = model.classes();
     if let Some(c) = classes
         .iter()
@@ -180,47 +179,33 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
     let per_epoch = samples.len().div_ceil(bs);
     let total = per_epoch * cfg.train.epochs;
     let ck_path = checkpoint_path(&run);
-    let mut state = AdamState::default();
-    let mut pos = Position::default();
-    if let Some(ck) = checkpoint::resume(&ck_path, &config_json, opts.resume)? {
-        model = ck.load_module(MODEL_GROUP, model)?;
-        state = ck.adam(OPTIM_GROUP)?;
-        pos = ck.position;
-        if !opts.quiet {
-            eprintln!(
-                "resuming at epoch {} batch {} (step {})",
-                pos.epoch, pos.batch, pos.step
-            );
-        }
-    }
-    let save = |model: &DetectorNet, state: &AdamState, pos: Position| {
-        Checkpoint::new(&config_json, pos)
-            .with_module(MODEL_GROUP, model)
-            .with_adam(OPTIM_GROUP, state)
-            .save(&ck_path)
+    let plan = LoopPlan {
+        name: &cfg.name,
+        samples: samples.len(),
+        batch_size: bs,
+        total_steps: total,
+        seed: cfg.train.seed,
+        checkpoint_every: cfg.train.checkpoint_every,
+        run: &run,
+        checkpoint: &ck_path,
+        epochs: true,
+        resume: opts.resume,
+        stop_after_steps: opts.stop_after_steps,
+        quiet: opts.quiet,
     };
-    let mut scalars = Scalars::open(&run, pos.step)?;
-    let pb = bar(total as u64, opts.quiet, &cfg.name);
-    pb.set_position(pos.step as u64);
     let mut losses = Vec::new();
-    let mut step_ms = Vec::new();
-    let mut stopped = false;
-    'epochs: while pos.epoch < cfg.train.epochs {
-        let mut order: Vec<usize> = (0..samples.len()).collect();
-        order.shuffle(&mut epoch_rng(cfg.train.seed, pos.epoch));
-        while pos.batch < per_epoch {
-            if opts.stop_after_steps.is_some_and(|n| pos.step >= n) {
-                stopped = true;
-                break 'epochs;
-            }
-            let ts = Instant::now();
-            let mut rng = batch_rng(cfg.train.seed, pos.epoch, pos.batch);
-            let idx = &order[pos.batch * bs..((pos.batch + 1) * bs).min(samples.len())];
-            let mut batch: Vec<DetSample> = idx.iter().map(|&i| samples[i].clone()).collect();
+    let ((model, _), out) = train_loop(
+        &plan,
+        &config_json,
+        (model, AdamState::default()),
+        |(model, _), ck| Ok((ck.load_module(MODEL_GROUP, model)?, ck.adam(OPTIM_GROUP)?)),
+        |(model, mut state), mut b| {
+            let pos = b.pos;
+            let mut batch: Vec<DetSample> = b.indices.iter().map(|&i| samples[i].clone()).collect();
             for s in &mut batch {
-                augment(s, cfg, db.as_ref(), &mut rng);
+                augment(s, cfg, db.as_ref(), &mut b.rng);
             }
-            let (m, log) = train_step(model, &batch, &mut state, cfg, total, &device)
+            let (model, log) = train_step(model, &batch, &mut state, cfg, total, &device)
                 .with_context(|| {
                     format!(
                         "epoch {} batch {} (step {}); last checkpoint: {}",
@@ -230,41 +215,29 @@ pub fn train(cfg: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome
                         ck_path.display()
                     )
                 })?;
-            model = m;
-            if let Some(l) = log {
-                for (tag, v) in [
-                    ("loss/total", l.total),
-                    ("loss/heatmap", l.hm),
-                    ("loss/loc", l.loc),
-                    ("train/lr", l.lr),
-                    ("train/beta1", l.beta1),
-                    ("train/grad_norm", l.grad_norm),
-                ] {
-                    scalars.add(tag, v, pos.step)?;
-                }
+            let report = log.map(|l| {
                 losses.push((pos.step, l.total, l.hm, l.loc));
-                pb.set_message(format!("{} loss {:.3}", cfg.name, l.total));
-            }
-            pos.batch += 1;
-            pos.step += 1;
-            step_ms.push(ts.elapsed().as_secs_f64() * 1e3);
-            pb.inc(1);
-            if pos.step.is_multiple_of(cfg.train.checkpoint_every) {
-                scalars.flush()?;
-                save(&model, &state, pos)?;
-            }
-        }
-        pos.epoch += 1;
-        pos.batch = 0;
-        scalars.flush()?;
-        save(&model, &state, pos)?;
-    }
-    if stopped {
-        scalars.flush()?;
-        save(&model, &state, pos)?;
-    }
-    scalars.flush()?;
-    pb.finish_and_clear();
+                StepReport {
+                    scalars: vec![
+                        ("loss/total", l.total),
+                        ("loss/heatmap", l.hm),
+                        ("loss/loc", l.loc),
+                        ("train/lr", l.lr),
+                        ("train/beta1", l.beta1),
+                        ("train/grad_norm", l.grad_norm),
+                    ],
+                    message: Some(format!("{} loss {:.3}", cfg.name, l.total)),
+                }
+            });
+            Ok(((model, state), report))
+        },
+        |(model, state), pos| {
+            Checkpoint::new(&config_json, pos)
+                .with_module(MODEL_GROUP, model)
+                .with_adam(OPTIM_GROUP, state)
+        },
+    )?;
+    let (pos, step_ms, stopped) = (out.pos, out.step_ms, out.stopped);
     let final_tensors = checkpoint::module_tensors(&model)
         .into_iter()
         .map(|f| f.data)

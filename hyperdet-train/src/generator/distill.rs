@@ -19,7 +19,6 @@ use hyperdet_data::hash::fnv1a_hex;
 use hyperdet_gen::consistency::ConsistencyConfig;
 use hyperdet_gen::unet::ViewNets;
 use hyperdet_gen::views::training_batch;
-use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -27,11 +26,10 @@ use std::time::Instant;
 use super::config::{Formulation, GenConfig, GenTrain};
 use super::data::load_frames;
 use super::train::{checkpoint_path, gather, init_net, load_sampler, load_weights, view_indices};
-use crate::run::checkpoint::{self, Checkpoint, Position};
+use crate::run::checkpoint::{self, Checkpoint};
 use crate::run::optim::{AdamState, step};
-use crate::run::progress::bar;
-use crate::run::scalars::Scalars;
-use crate::run::seed::{batch_rng, epoch_rng, touch};
+use crate::run::seed::touch;
+use crate::run::train_loop::{LoopPlan, StepReport, finite_loss, train_loop};
 
 /// The checkpoint groups of a distillation run.
 pub const STUDENT_GROUP: &str = "student";
@@ -271,9 +269,9 @@ pub fn distill(d: &Distill, opts: &DistillOptions) -> Result<DistillOutcome> {
     // The teacher's sampling weights, off the graph.
     let teacher = load_sampler(tcfg, &d.teacher_checkpoint, &plain)?;
     // Student = teacher's weights on the autodiff device; target = the same, off the graph.
-    let mut student = load_weights(tcfg, &d.teacher_checkpoint, &device)?;
+    let student = load_weights(tcfg, &d.teacher_checkpoint, &device)?;
     touch(&student);
-    let mut target = student.valid();
+    let target = student.valid();
     let mut tokens = ds.split_keyframes(&tcfg.data.train_split)?;
     if let Some(n) = tcfg.data.max_train_frames {
         tokens.truncate(n);
@@ -295,101 +293,75 @@ pub fn distill(d: &Distill, opts: &DistillOptions) -> Result<DistillOutcome> {
     }
     let n = tokens.len();
     let t = &d.cfg.train;
-    let bs = t.batch_size.min(n);
-    let per_epoch = n.div_ceil(bs);
     let total = t.steps;
     let ck_path = d.checkpoint();
-    let mut state = AdamState::default();
-    let mut pos = Position::default();
-    if let Some(ck) = checkpoint::resume(&ck_path, &identity, opts.resume)? {
-        student = ck.load_module(STUDENT_GROUP, student)?;
-        target = ck.load_module(TARGET_GROUP, target)?;
-        state = ck.adam(OPTIM_GROUP)?;
-        pos = ck.position;
-        if !opts.quiet {
-            eprintln!("resuming at step {}", pos.step);
-        }
-    }
-    let save = |s: &ViewNets, tg: &ViewNets, st: &AdamState, pos: Position| {
-        Checkpoint::new(&identity, pos)
-            .with_module(STUDENT_GROUP, s)
-            .with_module(TARGET_GROUP, tg)
-            .with_adam(OPTIM_GROUP, st)
-            .save(&ck_path)
+    let plan = LoopPlan {
+        name: &d.cfg.name,
+        samples: n,
+        batch_size: t.batch_size.min(n),
+        total_steps: total,
+        seed: t.seed,
+        checkpoint_every: t.checkpoint_every,
+        run: &run,
+        checkpoint: &ck_path,
+        epochs: false,
+        resume: opts.resume,
+        stop_after_steps: opts.stop_after_steps,
+        quiet: opts.quiet,
     };
     let cm = d.consistency();
     let edm = tcfg.edm.edm();
     let optim = t.optimizer();
-    let mut scalars = Scalars::open(&run, pos.step)?;
-    let pb = bar(total as u64, opts.quiet, &d.cfg.name);
-    pb.set_position(pos.step as u64);
     let mut losses = Vec::new();
-    let mut step_ms = Vec::new();
-    let mut order: Vec<usize> = Vec::new();
-    let mut order_epoch = usize::MAX;
-    while pos.step < total {
-        if opts.stop_after_steps.is_some_and(|s| pos.step >= s) {
-            break;
-        }
-        if pos.batch >= per_epoch {
-            pos.epoch += 1;
-            pos.batch = 0;
-        }
-        if order_epoch != pos.epoch {
-            order = (0..n).collect();
-            order.shuffle(&mut epoch_rng(t.seed, pos.epoch));
-            order_epoch = pos.epoch;
-        }
-        let ts = Instant::now();
-        let idx = &order[pos.batch * bs..((pos.batch + 1) * bs).min(n)];
-        let mut rng = batch_rng(t.seed, pos.epoch, pos.batch);
-        let x0 = gather(&views.target, idx, &device);
-        let cond = gather(&views.condition, idx, &device);
-        let l = cm
-            .distillation_loss(
-                &edm,
-                &teacher,
-                &student,
-                &target,
-                x0,
-                cond,
-                &view_indices(idx.len()),
-                &mut rng,
-            )
-            .with_context(|| format!("step {}", pos.step))?;
-        let value = crate::run::test_loss(f64::from(l.clone().into_scalar::<f32>()), pos.step);
-        if !value.is_finite() {
-            bail!(
-                "step {}: loss is {value}; last checkpoint: {}",
-                pos.step,
-                ck_path.display()
-            );
-        }
-        let grads = GradientsParams::from_grads(l.backward(), &student);
-        let (s, lr, _, grad_norm) = step(student, grads, &mut state, &optim, total);
-        student = s;
-        target = crate::run::ema::update(target, &student, cm.ema)?;
-        for (tag, v) in [
-            ("loss/consistency", value),
-            ("train/lr", lr),
-            ("train/grad_norm", grad_norm),
-        ] {
-            scalars.add(tag, v, pos.step)?;
-        }
-        losses.push((pos.step, value));
-        pos.batch += 1;
-        pos.step += 1;
-        step_ms.push(ts.elapsed().as_secs_f64() * 1e3);
-        pb.set_message(format!("{} loss {value:.4}", d.cfg.name));
-        pb.inc(1);
-        if pos.step.is_multiple_of(t.checkpoint_every) || pos.step == total {
-            scalars.flush()?;
-            save(&student, &target, &state, pos)?;
-        }
-    }
-    scalars.flush()?;
-    save(&student, &target, &state, pos)?;
-    pb.finish_and_clear();
+    let ((student, target, _), out) = train_loop(
+        &plan,
+        &identity,
+        (student, target, AdamState::default()),
+        |(student, target, _), ck| {
+            Ok((
+                ck.load_module(STUDENT_GROUP, student)?,
+                ck.load_module(TARGET_GROUP, target)?,
+                ck.adam(OPTIM_GROUP)?,
+            ))
+        },
+        |(student, target, mut state), mut b| {
+            let step_no = b.pos.step;
+            let x0 = gather(&views.target, b.indices, &device);
+            let cond = gather(&views.condition, b.indices, &device);
+            let l = cm
+                .distillation_loss(
+                    &edm,
+                    &teacher,
+                    &student,
+                    &target,
+                    x0,
+                    cond,
+                    &view_indices(b.indices.len()),
+                    &mut b.rng,
+                )
+                .with_context(|| format!("step {step_no}"))?;
+            let value = finite_loss(&l, step_no, &ck_path)?;
+            let grads = GradientsParams::from_grads(l.backward(), &student);
+            let (student, lr, _, grad_norm) = step(student, grads, &mut state, &optim, total);
+            let target = crate::run::ema::update(target, &student, cm.ema)?;
+            losses.push((step_no, value));
+            let report = StepReport {
+                scalars: vec![
+                    ("loss/consistency", value),
+                    ("train/lr", lr),
+                    ("train/grad_norm", grad_norm),
+                ],
+                message: Some(format!("{} loss {value:.4}", d.cfg.name)),
+            };
+            Ok(((student, target, state), Some(report)))
+        },
+        |(student, target, state), pos| {
+            Checkpoint::new(&identity, pos)
+                .with_module(STUDENT_GROUP, student)
+                .with_module(TARGET_GROUP, target)
+                .with_adam(OPTIM_GROUP, state)
+        },
+    )?;
     let flat = |m: &ViewNets| {
         checkpoint::module_tensors(m)
             .into_iter()
@@ -398,9 +370,9 @@ pub fn distill(d: &Distill, opts: &DistillOptions) -> Result<DistillOutcome> {
     };
     Ok(DistillOutcome {
         run_dir: run,
-        steps: pos.step,
+        steps: out.pos.step,
         losses,
-        step_ms,
+        step_ms: out.step_ms,
         student_tensors: flat(&student),
         target_tensors: flat(&target),
     })

@@ -9,6 +9,7 @@ pub mod enhance;
 pub mod train;
 
 use crate::device::DeviceChoice;
+use crate::run::train_loop::RunArgs;
 use anyhow::{Result, bail};
 use hyperdet_data::stats::median;
 use std::path::PathBuf;
@@ -23,21 +24,8 @@ pub use train::{GenTrainOptions, GenTrainOutcome, train_gen};
 pub struct TrainGenArgs {
     /// Generator config (TOML; see `experiments/gen_*.toml`).
     pub config: PathBuf,
-    /// Start from scratch even if the run directory has a checkpoint.
-    #[arg(long)]
-    pub restart: bool,
-    /// Override `data.root`.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Override `out_dir`.
-    #[arg(long)]
-    pub out_dir: Option<PathBuf>,
-    /// Stop after this many steps in all (a checkpoint is written; rerun to resume).
-    #[arg(long)]
-    pub stop_after: Option<usize>,
-    /// Compute on this device (default: the config's `device`, else cpu).
-    #[arg(long, value_enum)]
-    pub device: Option<DeviceChoice>,
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 fn load(
@@ -55,8 +43,9 @@ fn load(
     Ok(cfg)
 }
 
-pub fn train_gen_main(a: &TrainGenArgs) -> Result<()> {
-    let cfg = load(&a.config, &a.data, &a.out_dir)?;
+pub fn train_gen_main(args: &TrainGenArgs) -> Result<()> {
+    let a = &args.run;
+    let cfg = load(&args.config, &a.data, &a.out_dir)?;
     let t0 = Instant::now();
     let out = train_gen(
         &cfg,
@@ -99,25 +88,13 @@ pub fn train_gen_main(a: &TrainGenArgs) -> Result<()> {
 pub struct DistillArgs {
     /// Distillation config (TOML; names its EDM teacher's config; see `experiments/distill_*.toml`).
     pub config: PathBuf,
-    /// Start from scratch even if the run directory has a checkpoint.
-    #[arg(long)]
-    pub restart: bool,
-    /// Override the teacher's `data.root`.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Override `out_dir` (of both the teacher's run and this one).
-    #[arg(long)]
-    pub out_dir: Option<PathBuf>,
-    /// Stop after this many steps in all (a checkpoint is written; rerun to resume).
-    #[arg(long)]
-    pub stop_after: Option<usize>,
-    /// Compute on this device (default: the config's `device`, else the teacher's, else cpu).
-    #[arg(long, value_enum)]
-    pub device: Option<DeviceChoice>,
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
-pub fn distill_main(a: &DistillArgs) -> Result<()> {
-    let d = Distill::load(&a.config, a.data.as_deref(), a.out_dir.as_deref())?;
+pub fn distill_main(args: &DistillArgs) -> Result<()> {
+    let a = &args.run;
+    let d = Distill::load(&args.config, a.data.as_deref(), a.out_dir.as_deref())?;
     let t0 = Instant::now();
     let out = distill(
         &d,

@@ -17,7 +17,6 @@ use hyperdet_data::hash::Fnv1a;
 use hyperdet_gen::unet::ViewNets;
 use hyperdet_gen::views::{ViewBatch, training_batch};
 use rand::SeedableRng;
-use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -27,9 +26,8 @@ use super::data::load_frames;
 use crate::device::DeviceChoice;
 use crate::run::checkpoint::{self, Checkpoint, Position};
 use crate::run::optim::{AdamState, step};
-use crate::run::progress::bar;
-use crate::run::scalars::Scalars;
-use crate::run::seed::{batch_rng, epoch_rng, seeded_init};
+use crate::run::seed::seeded_init;
+use crate::run::train_loop::{LoopPlan, StepReport, finite_loss, train_loop};
 
 /// The checkpoint group of the raw network.
 pub const MODEL_GROUP: &str = "model";
@@ -140,8 +138,8 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
     )?;
     let config_json = cfg.training_identity()?;
     let device = plain.autodiff();
-    let mut model = init_net_on(cfg, &device, choice)?;
-    let mut ema = model.valid();
+    let model = init_net_on(cfg, &device, choice)?;
+    let ema = model.valid();
     let mut tokens = ds.split_keyframes(&cfg.data.train_split)?;
     if let Some(n) = cfg.data.max_train_frames {
         tokens.truncate(n);
@@ -167,93 +165,67 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
         );
     }
     let n = tokens.len();
-    let bs = cfg.train.batch_size.min(n);
-    let per_epoch = n.div_ceil(bs);
     let total = cfg.train.steps;
     let ck_path = checkpoint_path(&run);
-    let mut state = AdamState::default();
-    let mut pos = Position::default();
-    if let Some(ck) = checkpoint::resume(&ck_path, &config_json, opts.resume)? {
-        model = ck.load_module(MODEL_GROUP, model)?;
-        ema = ck.load_module(EMA_GROUP, ema)?;
-        state = ck.adam(OPTIM_GROUP)?;
-        pos = ck.position;
-        if !opts.quiet {
-            eprintln!("resuming at step {}", pos.step);
-        }
-    }
-    let save = |model: &ViewNets, ema: &ViewNets, state: &AdamState, pos: Position| {
-        Checkpoint::new(&config_json, pos)
-            .with_module(MODEL_GROUP, model)
-            .with_module(EMA_GROUP, ema)
-            .with_adam(OPTIM_GROUP, state)
-            .save(&ck_path)
+    let plan = LoopPlan {
+        name: &cfg.name,
+        samples: n,
+        batch_size: cfg.train.batch_size.min(n),
+        total_steps: total,
+        seed: cfg.train.seed,
+        checkpoint_every: cfg.train.checkpoint_every,
+        run: &run,
+        checkpoint: &ck_path,
+        epochs: false,
+        resume: opts.resume,
+        stop_after_steps: opts.stop_after_steps,
+        quiet: opts.quiet,
     };
-    let mut scalars = Scalars::open(&run, pos.step)?;
-    let pb = bar(total as u64, opts.quiet, &cfg.name);
-    pb.set_position(pos.step as u64);
     let optim = cfg.train.optimizer();
     let formulation = cfg.formulation();
     let mut losses = Vec::new();
-    let mut step_ms = Vec::new();
-    let mut order: Vec<usize> = Vec::new();
-    let mut order_epoch = usize::MAX;
-    while pos.step < total {
-        if opts.stop_after_steps.is_some_and(|s| pos.step >= s) {
-            break;
-        }
-        if pos.batch >= per_epoch {
-            pos.epoch += 1;
-            pos.batch = 0;
-        }
-        if order_epoch != pos.epoch {
-            order = (0..n).collect();
-            order.shuffle(&mut epoch_rng(cfg.train.seed, pos.epoch));
-            order_epoch = pos.epoch;
-        }
-        let ts = Instant::now();
-        let idx = &order[pos.batch * bs..((pos.batch + 1) * bs).min(n)];
-        let mut rng = batch_rng(cfg.train.seed, pos.epoch, pos.batch);
-        let x0 = gather(&views.target, idx, &device);
-        let cond = gather(&views.condition, idx, &device);
-        let l = formulation
-            .loss(&model, x0, cond, &view_indices(idx.len()), &mut rng)
-            .with_context(|| format!("step {}", pos.step))?;
-        let value = crate::run::test_loss(f64::from(l.clone().into_scalar::<f32>()), pos.step);
-        if !value.is_finite() {
-            bail!(
-                "step {}: loss is {value}; last checkpoint: {}",
-                pos.step,
-                ck_path.display()
-            );
-        }
-        let grads = GradientsParams::from_grads(l.backward(), &model);
-        let (m, lr, _, grad_norm) = step(model, grads, &mut state, &optim, total);
-        model = m;
-        let mu = cfg.train.ema_at(pos.step);
-        ema = crate::run::ema::update(ema, &model, mu)?;
-        for (tag, v) in [
-            ("loss/total", value),
-            ("train/lr", lr),
-            ("train/grad_norm", grad_norm),
-            ("train/ema", mu),
-        ] {
-            scalars.add(tag, v, pos.step)?;
-        }
-        losses.push((pos.step, value));
-        pos.batch += 1;
-        pos.step += 1;
-        step_ms.push(ts.elapsed().as_secs_f64() * 1e3);
-        pb.set_message(format!("{} loss {value:.4}", cfg.name));
-        pb.inc(1);
-        if pos.step.is_multiple_of(cfg.train.checkpoint_every) || pos.step == total {
-            scalars.flush()?;
-            save(&model, &ema, &state, pos)?;
-        }
-    }
-    scalars.flush()?;
-    save(&model, &ema, &state, pos)?;
-    pb.finish_and_clear();
+    let ((model, ema, _), out) = train_loop(
+        &plan,
+        &config_json,
+        (model, ema, AdamState::default()),
+        |(model, ema, _), ck| {
+            Ok((
+                ck.load_module(MODEL_GROUP, model)?,
+                ck.load_module(EMA_GROUP, ema)?,
+                ck.adam(OPTIM_GROUP)?,
+            ))
+        },
+        |(model, ema, mut state), mut b| {
+            let step_no = b.pos.step;
+            let x0 = gather(&views.target, b.indices, &device);
+            let cond = gather(&views.condition, b.indices, &device);
+            let l = formulation
+                .loss(&model, x0, cond, &view_indices(b.indices.len()), &mut b.rng)
+                .with_context(|| format!("step {step_no}"))?;
+            let value = finite_loss(&l, step_no, &ck_path)?;
+            let grads = GradientsParams::from_grads(l.backward(), &model);
+            let (model, lr, _, grad_norm) = step(model, grads, &mut state, &optim, total);
+            let mu = cfg.train.ema_at(step_no);
+            let ema = crate::run::ema::update(ema, &model, mu)?;
+            losses.push((step_no, value));
+            let report = StepReport {
+                scalars: vec![
+                    ("loss/total", value),
+                    ("train/lr", lr),
+                    ("train/grad_norm", grad_norm),
+                    ("train/ema", mu),
+                ],
+                message: Some(format!("{} loss {value:.4}", cfg.name)),
+            };
+            Ok(((model, ema, state), Some(report)))
+        },
+        |(model, ema, state), pos| {
+            Checkpoint::new(&config_json, pos)
+                .with_module(MODEL_GROUP, model)
+                .with_module(EMA_GROUP, ema)
+                .with_adam(OPTIM_GROUP, state)
+        },
+    )?;
     let flat = |m: &ViewNets| {
         checkpoint::module_tensors(m)
             .into_iter()
@@ -263,10 +235,10 @@ pub fn train_gen(cfg: &GenConfig, opts: &GenTrainOptions) -> Result<GenTrainOutc
     Ok(GenTrainOutcome {
         run_dir: run,
         checkpoint: ck_path,
-        steps: pos.step,
+        steps: out.pos.step,
         train_frames: n,
         losses,
-        step_ms,
+        step_ms: out.step_ms,
         model_tensors: flat(&model),
         ema_tensors: flat(&ema),
     })

@@ -11,6 +11,8 @@
 //!   and the run position in one container file, written atomically, resumed with checks;
 //! - [`scalars`]: training scalars to tensorboard and to a JSON-lines file;
 //! - [`progress`]: the one progress bar of the CLI;
+//! - [`train_loop`]: the loop skeleton (resume, cursor, shuffle, `stop_after`, scalars,
+//!   progress, checkpoints) every training loop plugs its step into;
 //! - [`machine`]: the CPU a figure was measured on.
 //!
 //! User documentation: `docs/training.md`.
@@ -23,6 +25,7 @@ pub mod optim;
 pub mod progress;
 pub mod scalars;
 pub mod seed;
+pub mod train_loop;
 
 /// The environment variable of a test hook: `HYPERDET_TEST_NONFINITE_LOSS=N` makes the loss of
 /// optimiser step `N` (0-based) NaN in the detector, generator and distillation loops, so that
