@@ -34,25 +34,25 @@ use crate::matmul::gemm_into;
 
 /// The geometry of one convolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Geo {
-    cin: usize,
-    cout: usize,
-    kernel: [usize; 2],
-    stride: [usize; 2],
+pub(crate) struct Geo {
+    pub(crate) cin: usize,
+    pub(crate) cout: usize,
+    pub(crate) kernel: [usize; 2],
+    pub(crate) stride: [usize; 2],
     /// Padding before the first row and column.
-    pad: [usize; 2],
-    input: [usize; 2],
-    output: [usize; 2],
+    pub(crate) pad: [usize; 2],
+    pub(crate) input: [usize; 2],
+    pub(crate) output: [usize; 2],
 }
 
 impl Geo {
     /// Rows of the unfolded input (`cin kh kw`).
-    fn k(&self) -> usize {
+    pub(crate) fn k(&self) -> usize {
         self.cin * self.kernel[0] * self.kernel[1]
     }
 
     /// Output cells per sample.
-    fn n(&self) -> usize {
+    pub(crate) fn n(&self) -> usize {
         self.output[0] * self.output[1]
     }
 }
@@ -60,13 +60,23 @@ impl Geo {
 /// `conv` applied to `x` (`[batch, cin, h, w]`): on host buffers where `x` lives on the CPU
 /// backend as `f32` and the layer has no dilation or groups, else burn's layer.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let Some(geo) = geometry(conv, &x) else {
+        return conv.forward(x);
+    };
+    let (weight, bias) = weight_and_bias(conv, &x.device());
+    host_conv(&x, &weight, &bias, geo, &[geo.cout]).unwrap_or_else(|| conv.forward(x))
+}
+
+/// The geometry of `conv` on `x` where the host kernels apply to it (`f32`, no dilation or
+/// groups, explicit or valid padding), else `None`.
+pub(crate) fn geometry(conv: &Conv2d, x: &Tensor<4>) -> Option<Geo> {
     let [_, cin, h, w] = x.dims();
     let [cout, wcin, kh, kw] = conv.weight.dims();
     // Explicit and valid padding (what the detectors use); `Same` takes burn's layer.
     let ((top, bottom), (left, right)) = match conv.padding {
         PaddingConfig2d::Explicit(t, l, b, r) => ((t, b), (l, r)),
         PaddingConfig2d::Valid => ((0, 0), (0, 0)),
-        PaddingConfig2d::Same => return conv.forward(x),
+        PaddingConfig2d::Same => return None,
     };
     let [sh, sw] = conv.stride;
     let fits = conv.groups == 1
@@ -78,10 +88,7 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         && sw > 0
         && h + top + bottom >= kh
         && w + left + right >= kw;
-    if !fits {
-        return conv.forward(x);
-    }
-    let geo = Geo {
+    fits.then(|| Geo {
         cin,
         cout,
         kernel: [kh, kw],
@@ -92,14 +99,20 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
             (h + top + bottom - kh) / sh + 1,
             (w + left + right - kw) / sw + 1,
         ],
-    };
-    let weight = conv.weight.val();
+    })
+}
+
+/// The layer's weight and its bias (zeros where it has none).
+pub(crate) fn weight_and_bias(
+    conv: &Conv2d,
+    device: &burn::tensor::Device,
+) -> (Tensor<4>, Tensor<1>) {
     let bias = conv
         .bias
         .as_ref()
         .map(|b| b.val())
-        .unwrap_or_else(|| Tensor::zeros([cout], &x.device()));
-    host_conv(&x, &weight, &bias, geo, &[cout]).unwrap_or_else(|| conv.forward(x))
+        .unwrap_or_else(|| Tensor::zeros([conv.weight.dims()[0]], device));
+    (conv.weight.val(), bias)
 }
 
 /// A grouped convolution with groups of unequal widths: group `i` reads the `i`-th of
@@ -209,16 +222,40 @@ fn host_conv(
     ))
 }
 
-/// The unfolded input of one sample, `[cin kh kw, ho wo]`.
-fn im2col(x: &[f32], g: Geo) -> Vec<f32> {
+/// Floats one band of unfolded input may hold (32 MiB): a convolution whose unfolded sample is
+/// larger runs over bands of output rows ([`band_rows`]), so that a 512 px map with 128 input
+/// channels (1.2 GB unfolded per sample) never holds more than this per thread. Every
+/// convolution of the 64 px and 128 px UNets fits in one band.
+const COL_BUDGET: usize = 1 << 23;
+
+#[cfg(test)]
+thread_local! {
+    /// A smaller [`COL_BUDGET`] for the calling thread (tests of the banded paths).
+    static TEST_BUDGET: std::cell::Cell<Option<usize>> = const { std::cell::Cell::new(None) };
+}
+
+/// Output rows per band of `g` (all of them where the unfolded sample fits [`COL_BUDGET`]).
+fn band_rows(g: Geo) -> usize {
+    #[cfg(test)]
+    let budget = TEST_BUDGET.with(|b| b.get()).unwrap_or(COL_BUDGET);
+    #[cfg(not(test))]
+    let budget = COL_BUDGET;
+    let per_row = (g.k() * g.output[1]).max(1);
+    (budget / per_row).clamp(1, g.output[0].max(1))
+}
+
+/// The unfolded input of one sample for the output rows `rows`, `[cin kh kw, rows.len() wo]`.
+fn im2col_rows(x: &[f32], g: Geo, rows: std::ops::Range<usize>) -> Vec<f32> {
     let [h, w] = g.input;
-    let [ho, wo] = g.output;
+    let [_, wo] = g.output;
     let [kh, kw] = g.kernel;
     let [sh, sw] = g.stride;
     let [ph, pw] = g.pad;
+    let (r0, r1) = (rows.start, rows.end);
+    let n_band = (r1 - r0) * wo;
     // Appended in order, so that each value is written once (a zeroed buffer would write
     // every value twice; only the padding is zero).
-    let mut col = Vec::with_capacity(g.k() * g.n());
+    let mut col = Vec::with_capacity(g.k() * n_band);
     if sh == 1 && sw == 1 && wo == w {
         // Stride 1, as wide as the input: each row of `col` is its plane shifted by
         // `dy w + dx`, one copy, then zeros where `ox + dx` left the row (the copy wrapped
@@ -229,13 +266,13 @@ fn im2col(x: &[f32], g: Geo) -> Vec<f32> {
             let plane = &x[ci * h * w..(ci + 1) * h * w];
             let (dy, dx) = (ky as isize - ph as isize, kx as isize - pw as isize);
             let start = col.len();
-            let oy_lo = (-dy).clamp(0, ho as isize) as usize;
-            let oy_hi = (h as isize - dy).clamp(oy_lo as isize, ho as isize) as usize;
-            let (a, b) = (oy_lo * w, oy_hi * w);
+            let oy_lo = (-dy).clamp(r0 as isize, r1 as isize) as usize;
+            let oy_hi = (h as isize - dy).clamp(oy_lo as isize, r1 as isize) as usize;
+            let (a, b) = ((oy_lo - r0) * w, (oy_hi - r0) * w);
             col.resize(start + a, 0.0);
             if b > a {
                 let shift = dy * w as isize + dx;
-                let (s0, s1) = (a as isize + shift, b as isize + shift);
+                let (s0, s1) = ((oy_lo * w) as isize + shift, (oy_hi * w) as isize + shift);
                 let lead = (-s0).clamp(0, (b - a) as isize);
                 let trail = (s1 - plane_len).clamp(0, (b - a) as isize - lead);
                 col.resize(col.len() + lead as usize, 0.0);
@@ -252,16 +289,16 @@ fn im2col(x: &[f32], g: Geo) -> Vec<f32> {
                     }
                 }
             }
-            col.resize(start + ho * wo, 0.0);
+            col.resize(start + n_band, 0.0);
         }
-        debug_assert_eq!(col.len(), g.k() * g.n());
+        debug_assert_eq!(col.len(), g.k() * n_band);
         return col;
     }
     for r in 0..g.k() {
         let (ci, ky, kx) = (r / (kh * kw), (r / kw) % kh, r % kw);
         let plane = &x[ci * h * w..(ci + 1) * h * w];
         let (lo, hi) = valid_range(kx, pw, sw, w, wo);
-        for oy in 0..ho {
+        for oy in r0..r1 {
             let iy = (oy * sh + ky) as isize - ph as isize;
             if iy < 0 || iy >= h as isize || lo >= hi {
                 col.resize(col.len() + wo, 0.0);
@@ -278,7 +315,7 @@ fn im2col(x: &[f32], g: Geo) -> Vec<f32> {
             col.resize(col.len() + (wo - hi), 0.0);
         }
     }
-    debug_assert_eq!(col.len(), g.k() * g.n());
+    debug_assert_eq!(col.len(), g.k() * n_band);
     col
 }
 
@@ -294,24 +331,26 @@ fn valid_range(kx: usize, pad: usize, s: usize, w: usize, wo: usize) -> (usize, 
     (lo.min(hi), hi)
 }
 
-/// The adjoint of [`im2col`]: each entry of `col` added to the input cell it was read from.
-fn col2im_add(dx: &mut [f32], col: &[f32], g: Geo) {
+/// The adjoint of [`im2col_rows`]: each entry of `col` (the output rows `rows`) added to the
+/// input cell it was read from.
+fn col2im_add(dx: &mut [f32], col: &[f32], g: Geo, rows: std::ops::Range<usize>) {
     let [h, w] = g.input;
-    let [ho, wo] = g.output;
+    let [_, wo] = g.output;
     let [kh, kw] = g.kernel;
     let [sh, sw] = g.stride;
     let [ph, pw] = g.pad;
-    for (r, row) in col.chunks_exact(g.n()).enumerate() {
+    let n_band = rows.len() * wo;
+    for (r, row) in col.chunks_exact(n_band.max(1)).take(g.k()).enumerate() {
         let (ci, ky, kx) = (r / (kh * kw), (r / kw) % kh, r % kw);
         let plane = &mut dx[ci * h * w..(ci + 1) * h * w];
-        for oy in 0..ho {
+        let (lo, hi) = valid_range(kx, pw, sw, w, wo);
+        for oy in rows.clone() {
             let iy = (oy * sh + ky) as isize - ph as isize;
             if iy < 0 || iy >= h as isize {
                 continue;
             }
             let dst = &mut plane[iy as usize * w..(iy as usize + 1) * w];
-            let src = &row[oy * wo..(oy + 1) * wo];
-            let (lo, hi) = valid_range(kx, pw, sw, w, wo);
+            let src = &row[(oy - rows.start) * wo..(oy - rows.start + 1) * wo];
             if sw == 1 {
                 let d0 = lo + kx - pw;
                 for (d, s) in dst[d0..d0 + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
@@ -365,28 +404,130 @@ fn forward_host(
     let mut out = vec![0.0f32; batch * out_len];
     out.par_chunks_mut(out_len.max(1))
         .zip(x.par_chunks(in_len.max(1)))
-        .for_each(|(o, xb)| {
-            for (ci, co, sub) in group_geos(g, couts) {
-                let col = im2col(&xb[ci * h * wi..(ci + sub.cin) * h * wi], sub);
-                let og = &mut o[co * sub.n()..(co + sub.cout) * sub.n()];
-                let wg = &w[co * sub.k()..(co + sub.cout) * sub.k()];
-                gemm_into(
-                    og,
-                    wg,
-                    false,
-                    &col,
-                    false,
-                    [sub.cout, sub.k(), sub.n()],
-                    false,
-                );
-                for (row, &b) in og.chunks_exact_mut(sub.n()).zip(&bias[co..]) {
-                    for v in row {
-                        *v += b;
-                    }
+        .for_each(|(o, xb)| forward_sample(o, xb, w, bias, g, couts));
+    out
+}
+
+/// One sample's output `o [cout, ho wo]` from its input `xb [cin, h, w]`, on the calling
+/// thread, over bands of output rows where the unfolded input is large ([`band_rows`]).
+pub(crate) fn forward_sample(
+    o: &mut [f32],
+    xb: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    g: Geo,
+    couts: &[usize],
+) {
+    let [h, wi] = g.input;
+    for (ci, co, sub) in group_geos(g, couts) {
+        let xs = &xb[ci * h * wi..(ci + sub.cin) * h * wi];
+        let og = &mut o[co * sub.n()..(co + sub.cout) * sub.n()];
+        let wg = &w[co * sub.k()..(co + sub.cout) * sub.k()];
+        let [ho, wo] = sub.output;
+        let band = band_rows(sub);
+        if band >= ho {
+            let col = im2col_rows(xs, sub, 0..ho);
+            gemm_into(
+                og,
+                wg,
+                false,
+                &col,
+                false,
+                [sub.cout, sub.k(), sub.n()],
+                false,
+            );
+        } else {
+            let mut tmp = vec![0.0f32; sub.cout * band * wo];
+            for r0 in (0..ho).step_by(band) {
+                let r1 = (r0 + band).min(ho);
+                let nb = (r1 - r0) * wo;
+                let col = im2col_rows(xs, sub, r0..r1);
+                let t = &mut tmp[..sub.cout * nb];
+                gemm_into(t, wg, false, &col, false, [sub.cout, sub.k(), nb], false);
+                for (orow, trow) in og.chunks_exact_mut(sub.n()).zip(t.chunks_exact(nb)) {
+                    orow[r0 * wo..r1 * wo].copy_from_slice(trow);
                 }
             }
-        });
-    out
+        }
+        for (row, &b) in og.chunks_exact_mut(sub.n()).zip(&bias[co..]) {
+            for v in row {
+                *v += b;
+            }
+        }
+    }
+}
+
+/// One sample's `(dW, dbias)` from its input `xb` and output gradient `db`, and its input
+/// gradient added into `dxb` where given; on the calling thread, over bands of output rows
+/// like [`forward_sample`] (the bands' weight gradients summed in row order).
+pub(crate) fn backward_sample(
+    xb: &[f32],
+    w: &[f32],
+    db: &[f32],
+    g: Geo,
+    couts: &[usize],
+    mut dxb: Option<&mut [f32]>,
+) -> (Vec<f32>, Vec<f32>) {
+    let [h, wi] = g.input;
+    let mut dw = vec![0.0f32; w.len()];
+    let mut dbias = Vec::with_capacity(g.cout);
+    for (ci, co, sub) in group_geos(g, couts) {
+        let xs = &xb[ci * h * wi..(ci + sub.cin) * h * wi];
+        let dg = &db[co * sub.n()..(co + sub.cout) * sub.n()];
+        let wg = &w[co * sub.k()..(co + sub.cout) * sub.k()];
+        let dwg = &mut dw[co * sub.k()..(co + sub.cout) * sub.k()];
+        let [ho, wo] = sub.output;
+        let band = band_rows(sub);
+        let mut tmp = Vec::new();
+        for r0 in (0..ho).step_by(band.max(1)) {
+            let r1 = (r0 + band).min(ho);
+            let nb = (r1 - r0) * wo;
+            // The output gradient of the band, `[cout, nb]` (the whole map: no copy).
+            let dband: &[f32] = if nb == sub.n() {
+                dg
+            } else {
+                tmp.clear();
+                for row in dg.chunks_exact(sub.n()) {
+                    tmp.extend_from_slice(&row[r0 * wo..r1 * wo]);
+                }
+                &tmp
+            };
+            let col = im2col_rows(xs, sub, r0..r1);
+            gemm_into(
+                dwg,
+                dband,
+                false,
+                &col,
+                true,
+                [sub.cout, nb, sub.k()],
+                r0 > 0,
+            );
+            drop(col);
+            if let Some(dxb) = dxb.as_deref_mut() {
+                let mut dcol = vec![0.0f32; sub.k() * nb];
+                gemm_into(
+                    &mut dcol,
+                    wg,
+                    true,
+                    dband,
+                    false,
+                    [sub.k(), sub.cout, nb],
+                    false,
+                );
+                col2im_add(
+                    &mut dxb[ci * h * wi..(ci + sub.cin) * h * wi],
+                    &dcol,
+                    sub,
+                    r0..r1,
+                );
+            }
+        }
+        dbias.extend(
+            dg.chunks_exact(sub.n())
+                .map(|r| r.iter().map(|&v| f64::from(v)).sum::<f64>() as f32),
+        );
+    }
+    (dw, dbias)
 }
 
 /// `(dX, dW, dbias)` of [`forward_host`] from `dout [batch, cout, ho, wo]`.
@@ -403,44 +544,10 @@ fn backward_host(
     let in_len = g.cin * h * wi;
     let out_len = g.cout * g.n();
     let w_len = w.len();
-    let sample = |b: usize, mut dxb: Option<&mut [f32]>| {
+    let sample = |b: usize, dxb: Option<&mut [f32]>| {
         let xb = &x[b * in_len..(b + 1) * in_len];
         let db = &dout[b * out_len..(b + 1) * out_len];
-        let mut dw = vec![0.0f32; w_len];
-        let mut dbias = Vec::with_capacity(g.cout);
-        for (ci, co, sub) in group_geos(g, couts) {
-            let xs = &xb[ci * h * wi..(ci + sub.cin) * h * wi];
-            let dg = &db[co * sub.n()..(co + sub.cout) * sub.n()];
-            let col = im2col(xs, sub);
-            gemm_into(
-                &mut dw[co * sub.k()..(co + sub.cout) * sub.k()],
-                dg,
-                false,
-                &col,
-                true,
-                [sub.cout, sub.n(), sub.k()],
-                false,
-            );
-            dbias.extend(
-                dg.chunks_exact(sub.n())
-                    .map(|r| r.iter().map(|&v| f64::from(v)).sum::<f64>() as f32),
-            );
-            if let Some(dxb) = dxb.as_deref_mut() {
-                let wg = &w[co * sub.k()..(co + sub.cout) * sub.k()];
-                let mut dcol = vec![0.0f32; sub.k() * sub.n()];
-                gemm_into(
-                    &mut dcol,
-                    wg,
-                    true,
-                    dg,
-                    false,
-                    [sub.k(), sub.cout, sub.n()],
-                    false,
-                );
-                col2im_add(&mut dxb[ci * h * wi..(ci + sub.cin) * h * wi], &dcol, sub);
-            }
-        }
-        (dw, dbias)
+        backward_sample(xb, w, db, g, couts, dxb)
     };
     let mut dx = vec![0.0f32; if want_x { batch * in_len } else { 0 }];
     let per_sample: Vec<(Vec<f32>, Vec<f32>)> = if want_x {
@@ -454,8 +561,19 @@ fn backward_host(
             .map(|b| sample(b, None))
             .collect()
     };
+    let (dw, dbias) = sum_in_order(per_sample, w_len, g.cout);
+    (dx, dw, dbias)
+}
+
+/// The per-sample weight and bias gradients summed in sample order (so the thread count
+/// changes no bit).
+pub(crate) fn sum_in_order(
+    per_sample: Vec<(Vec<f32>, Vec<f32>)>,
+    w_len: usize,
+    cout: usize,
+) -> (Vec<f32>, Vec<f32>) {
     let mut dw = vec![0.0f32; w_len];
-    let mut dbias = vec![0.0f32; g.cout];
+    let mut dbias = vec![0.0f32; cout];
     for (w_b, b_b) in per_sample {
         for (t, v) in dw.iter_mut().zip(w_b) {
             *t += v;
@@ -464,7 +582,7 @@ fn backward_host(
             *t += v;
         }
     }
-    (dx, dw, dbias)
+    (dw, dbias)
 }
 
 #[derive(Clone, Debug)]
@@ -776,6 +894,80 @@ mod tests {
             let f1 = pool(1).install(|| forward_host(xs, &w, &[0.5; 8], batch, g, &[8]));
             let f2 = pool(2).install(|| forward_host(xs, &w, &[0.5; 8], batch, g, &[8]));
             assert_eq!(f1, f2, "forward, batch {batch}");
+        }
+    }
+
+    /// Over bands of output rows (a budget of one to three rows here) the forward gives the
+    /// bits of one band, and the gradients agree within rounding (the bands' weight gradients
+    /// are summed band by band): strides 1 and 2, 3 x 3 and 1 x 1, two groups.
+    #[test]
+    fn bands_of_rows_equal_one_band() {
+        for (i, (g, couts)) in [
+            (
+                Geo {
+                    cin: 3,
+                    cout: 4,
+                    kernel: [3, 3],
+                    stride: [1, 1],
+                    pad: [1, 1],
+                    input: [9, 7],
+                    output: [9, 7],
+                },
+                vec![4],
+            ),
+            (
+                Geo {
+                    cin: 4,
+                    cout: 5,
+                    kernel: [3, 3],
+                    stride: [2, 2],
+                    pad: [1, 1],
+                    input: [10, 9],
+                    output: [5, 5],
+                },
+                vec![2, 3],
+            ),
+            (
+                Geo {
+                    cin: 2,
+                    cout: 3,
+                    kernel: [1, 1],
+                    stride: [1, 1],
+                    pad: [0, 0],
+                    input: [6, 5],
+                    output: [6, 5],
+                },
+                vec![3],
+            ),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let seed = 500 + 10 * i as u64;
+            let cin_g = g.cin / couts.len();
+            let x = random(g.cin * g.input[0] * g.input[1], seed);
+            let w = random(g.cout * cin_g * g.kernel[0] * g.kernel[1], seed + 1);
+            let bias = random(g.cout, seed + 2);
+            let d = random(g.cout * g.n(), seed + 3);
+            let run = || {
+                let mut o = vec![0.0f32; g.cout * g.n()];
+                forward_sample(&mut o, &x, &w, &bias, g, &couts);
+                let mut dx = vec![0.0f32; x.len()];
+                let (dw, db) = backward_sample(&x, &w, &d, g, &couts, Some(&mut dx));
+                (o, dx, dw, db)
+            };
+            let whole = run();
+            for rows in 1..=3 {
+                let budget = rows * (g.k() / couts.len()) * g.output[1];
+                TEST_BUDGET.with(|b| b.set(Some(budget)));
+                let banded = run();
+                TEST_BUDGET.with(|b| b.set(None));
+                let what = format!("case {i}, {rows} rows per band");
+                assert_eq!(banded.0, whole.0, "{what}: forward");
+                assert_close(&format!("{what} dx"), &banded.1, &whole.1);
+                assert_close(&format!("{what} dw"), &banded.2, &whole.2);
+                assert_eq!(banded.3, whole.3, "{what}: dbias");
+            }
         }
     }
 

@@ -118,7 +118,7 @@ fn host(
 crate::multiversion! {
     /// `(mean, variance)` of a group (two passes: the mean, then squared deviations from it),
     /// summed in eight `f32` lanes over runs of 256 values and across runs in `f64`.
-    fn stats(src: &[f32]) -> (f64, f64) {
+    pub(crate) fn stats(src: &[f32]) -> (f64, f64) {
         #[inline(always)]
         fn sum(src: &[f32], f: impl Fn(f32) -> f32) -> f64 {
             let mut total = 0.0f64;
@@ -146,7 +146,7 @@ crate::multiversion! {
 crate::multiversion! {
     /// `dst = (src - m) a + d` (`mad = [m, a, d]`), then `dst = dst / (1 + exp(-dst))` where
     /// `silu`.
-    fn affine_act(dst: &mut [f32], src: &[f32], mad: [f32; 3], silu: bool) {
+    pub(crate) fn affine_act(dst: &mut [f32], src: &[f32], mad: [f32; 3], silu: bool) {
         let [m, a, d] = mad;
         if silu {
             for (o, &v) in dst.iter_mut().zip(src) {

@@ -27,6 +27,7 @@ pub mod group_norm;
 pub mod isa;
 pub mod malloc;
 pub mod matmul;
+pub mod norm_conv;
 
 #[cfg(test)]
 mod testing;
