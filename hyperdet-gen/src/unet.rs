@@ -29,6 +29,7 @@ use burn::tensor::{DType, Device, Int, Tensor, TensorData, activation};
 
 use hyperdet_kernels::conv2d::conv2d;
 use hyperdet_kernels::group_norm::group_norm_act;
+use hyperdet_kernels::norm_conv::norm_act_conv;
 
 /// Number of views: 0 = BEV (x, y), 1 = front (y, z), 2 = side (x, z).
 pub const VIEWS: usize = 3;
@@ -256,10 +257,9 @@ impl ResBlock {
     }
 
     fn forward(&self, x: Tensor<4>, emb: &Tensor<2>) -> Tensor<4> {
-        let h = conv2d(
-            &self.in_conv,
-            group_norm_act(&self.in_norm, x.clone(), None, true),
-        );
+        // Each GroupNorm and the convolution reading it are one operation (the activation
+        // between them is recomputed in the backward, not kept).
+        let h = norm_act_conv(&self.in_norm, x.clone(), None, true, &self.in_conv);
         let [b, c, _, _] = h.dims();
         let e = self
             .emb
@@ -267,8 +267,13 @@ impl ResBlock {
             .reshape([b, 2 * c, 1, 1]);
         let mut ss = e.chunk(2, 1).into_iter();
         let (scale, shift) = (ss.next().unwrap(), ss.next().unwrap());
-        let h = group_norm_act(&self.out_norm, h, Some((scale, shift)), true);
-        let h = conv2d(&self.out_conv, self.dropout.forward(h));
+        let film = Some((scale, shift));
+        let h = if self.dropout.prob == 0.0 {
+            norm_act_conv(&self.out_norm, h, film, true, &self.out_conv)
+        } else {
+            let h = group_norm_act(&self.out_norm, h, film, true);
+            conv2d(&self.out_conv, self.dropout.forward(h))
+        };
         let skip = match &self.skip {
             Some(s) => conv2d(s, x),
             None => x,
@@ -300,10 +305,7 @@ impl AttentionBlock {
         let [b, c, h, w] = x.dims();
         let t = h * w;
         let hc = c / self.heads;
-        let qkv = conv2d(
-            &self.qkv,
-            group_norm_act(&self.norm, x.clone(), None, false),
-        );
+        let qkv = norm_act_conv(&self.norm, x.clone(), None, false, &self.qkv);
         let mut it = qkv
             .reshape([b, 3, self.heads, hc, t])
             .chunk(3, 1)
@@ -549,10 +551,7 @@ impl ConditionalNet for UNet {
             let s = skips.pop().expect("one skip per encoder block");
             h = b.forward(Tensor::cat(vec![h, s], 1), &emb);
         }
-        Ok(conv2d(
-            &self.out_conv,
-            group_norm_act(&self.out_norm, h, None, true),
-        ))
+        Ok(norm_act_conv(&self.out_norm, h, None, true, &self.out_conv))
     }
 }
 

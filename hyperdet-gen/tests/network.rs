@@ -206,6 +206,91 @@ impl ModuleVisitor for MissingGrads<'_> {
     }
 }
 
+/// Every float parameter tracked (a fresh tensor is not).
+struct Track;
+
+impl ModuleMapper for Track {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, t, mapper) = param.consume();
+        Param::from_mapped_value(id, t.require_grad(), mapper)
+    }
+}
+
+struct Grads<'a> {
+    grads: &'a GradientsParams,
+    out: Vec<(Vec<usize>, Vec<f32>)>,
+}
+
+impl ModuleVisitor for Grads<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let g = self
+            .grads
+            .get::<D>(param.id)
+            .expect("every parameter has a gradient");
+        self.out.push((
+            g.dims().to_vec(),
+            g.into_data().try_to_vec::<f32>().unwrap(),
+        ));
+    }
+}
+
+/// The UNet on the host kernels (the fused GroupNorm-convolution operations, the dense
+/// convolution) against the same network on burn's generic layers
+/// (`hyperdet_kernels::isa::generic`): the EDM loss at fixed sigmas and noise, and the gradient
+/// of every parameter (each within 1e-3 of its largest magnitude), on a tiny net with every
+/// parameter drawn afresh (so that no zero-initialised conv hides a gradient).
+#[test]
+fn host_kernels_match_burns_generic_layers_on_a_tiny_net() {
+    let ad = Device::flex().autodiff();
+    let net = tiny()
+        .init(&ad)
+        .unwrap()
+        .map(&mut RandomiseAll(&ad))
+        .map(&mut Track);
+    let edm = EdmConfig::new();
+    let (x0, c, _) = inputs(3, 16, 9, &ad);
+    let mut rng = ChaCha8Rng::seed_from_u64(10);
+    let unit = noise::normal([3, 1, 16, 16], &mut rng, &ad);
+    let run = || {
+        let loss = edm
+            .loss_at(
+                &net,
+                x0.clone().sign(),
+                c.clone(),
+                &[0, 1, 2],
+                &[0.3, 1.0, 4.0],
+                unit.clone(),
+            )
+            .unwrap();
+        let value = loss.clone().into_data().try_to_vec::<f32>().unwrap()[0];
+        let grads = GradientsParams::from_grads(loss.backward(), &net);
+        let mut v = Grads {
+            grads: &grads,
+            out: Vec::new(),
+        };
+        net.visit(&mut v);
+        (value, v.out)
+    };
+    let (l_host, g_host) = run();
+    let (l_generic, g_generic) = hyperdet_kernels::isa::generic(run);
+    assert!(
+        (l_host - l_generic).abs() <= 1e-5 * l_generic.abs().max(1.0),
+        "loss {l_host} vs {l_generic}"
+    );
+    assert_eq!(g_host.len(), g_generic.len());
+    assert!(g_host.len() > 40, "{} parameters", g_host.len());
+    for (i, ((sa, a), (sb, b))) in g_host.iter().zip(&g_generic).enumerate() {
+        assert_eq!(sa, sb, "parameter {i}: shapes");
+        let scale = b.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        for (k, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-3 * scale,
+                "parameter {i} {sa:?} [{k}]: host {x} vs generic {y} (scale {scale})"
+            );
+        }
+    }
+}
+
 #[test]
 fn gradient_reaches_every_parameter() {
     // The zero-initialised convs block the gradient of everything before them at step 0; after

@@ -70,6 +70,9 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 /// The geometry of `conv` on `x` where the host kernels apply to it (`f32`, no dilation or
 /// groups, explicit or valid padding), else `None`.
 pub(crate) fn geometry(conv: &Conv2d, x: &Tensor<4>) -> Option<Geo> {
+    if crate::isa::generic_only() {
+        return None;
+    }
     let [_, cin, h, w] = x.dims();
     let [cout, wcin, kh, kw] = conv.weight.dims();
     // Explicit and valid padding (what the detectors use); `Same` takes burn's layer.
@@ -162,7 +165,8 @@ pub fn conv2d_groups(
         input: [h, w],
         output: [(h + 2 * ph - kh) / sh + 1, (w + 2 * pw - kw) / sw + 1],
     };
-    let f32s = x.dtype() == DType::F32 && weight.dtype() == DType::F32;
+    let f32s =
+        x.dtype() == DType::F32 && weight.dtype() == DType::F32 && !crate::isa::generic_only();
     if f32s && let Some(out) = host_conv(&x, &weight, &bias, geo, couts) {
         return out;
     }
@@ -242,6 +246,12 @@ fn band_rows(g: Geo) -> usize {
     let budget = COL_BUDGET;
     let per_row = (g.k() * g.output[1]).max(1);
     (budget / per_row).clamp(1, g.output[0].max(1))
+}
+
+/// Whether `g` is a 1 x 1 convolution of stride 1 without padding (its unfolded input is the
+/// input itself).
+fn pointwise(g: Geo) -> bool {
+    g.kernel == [1, 1] && g.stride == [1, 1] && g.pad == [0, 0] && g.output == g.input
 }
 
 /// The unfolded input of one sample for the output rows `rows`, `[cin kh kw, rows.len() wo]`.
@@ -425,7 +435,18 @@ pub(crate) fn forward_sample(
         let wg = &w[co * sub.k()..(co + sub.cout) * sub.k()];
         let [ho, wo] = sub.output;
         let band = band_rows(sub);
-        if band >= ho {
+        if pointwise(sub) {
+            // A 1 x 1 convolution's unfolded input is its input.
+            gemm_into(
+                og,
+                wg,
+                false,
+                xs,
+                false,
+                [sub.cout, sub.k(), sub.n()],
+                false,
+            );
+        } else if band >= ho {
             let col = im2col_rows(xs, sub, 0..ho);
             gemm_into(
                 og,
@@ -477,6 +498,28 @@ pub(crate) fn backward_sample(
         let wg = &w[co * sub.k()..(co + sub.cout) * sub.k()];
         let dwg = &mut dw[co * sub.k()..(co + sub.cout) * sub.k()];
         let [ho, wo] = sub.output;
+        if pointwise(sub) {
+            // The unfolded input is the input, and its adjoint the identity: the input
+            // gradient is added in the product (onto zeros where this is its only term).
+            gemm_into(
+                dwg,
+                dg,
+                false,
+                xs,
+                true,
+                [sub.cout, sub.n(), sub.k()],
+                false,
+            );
+            if let Some(dxb) = dxb.as_deref_mut() {
+                let dxs = &mut dxb[ci * h * wi..(ci + sub.cin) * h * wi];
+                gemm_into(dxs, wg, true, dg, false, [sub.k(), sub.cout, sub.n()], true);
+            }
+            dbias.extend(
+                dg.chunks_exact(sub.n())
+                    .map(|r| r.iter().map(|&v| f64::from(v)).sum::<f64>() as f32),
+            );
+            continue;
+        }
         let band = band_rows(sub);
         let mut tmp = Vec::new();
         for r0 in (0..ho).step_by(band.max(1)) {

@@ -48,6 +48,7 @@ fn host(
     let [b, c, h, w] = x.dims();
     let groups = gn.num_groups;
     if disabled()
+        || crate::isa::generic_only()
         || x.dtype() != DType::F32
         || c != gn.num_channels
         || groups == 0

@@ -57,6 +57,30 @@ pub fn disabled() -> bool {
     *OFF.get_or_init(|| std::env::var_os("HYPERDET_NO_FUSED").is_some())
 }
 
+thread_local! {
+    static GENERIC: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with every host kernel of this crate stepped aside on the calling thread: the
+/// convolutions, GroupNorm and the fused operations called inside `f` take burn's generic
+/// layers (their backward included), as with `HYPERDET_NO_FUSED` for the passes it covers.
+/// For tests that hold a whole network's host path against burn's generic one in one process.
+pub fn generic<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            GENERIC.with(|g| g.set(self.0));
+        }
+    }
+    let _restore = Restore(GENERIC.with(|g| g.replace(true)));
+    f()
+}
+
+/// Whether the calling thread is inside [`generic`].
+pub fn generic_only() -> bool {
+    GENERIC.with(|g| g.get())
+}
+
 /// The set this process runs: the best of the CPU, AVX2 where `HYPERDET_FUSED=avx2` asks for
 /// it (and the CPU has it), none where `HYPERDET_NO_FUSED` is set; decided once.
 pub fn isa() -> Option<Isa> {

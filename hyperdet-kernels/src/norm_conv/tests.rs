@@ -310,7 +310,7 @@ fn gradients_match_finite_differences_in_f64() {
             for j in 0..all[which].len() {
                 let h = 1e-5;
                 let keep = all[which][j];
-                let mut at = |v: f64, all: &mut [Vec<f64>; 7]| {
+                let at = |v: f64, all: &mut [Vec<f64>; 7]| {
                     all[which][j] = v;
                     let [x, ga, be, sc, sh, w, bi] = &*all;
                     objective(x, ga, be, sc, sh, w, bi, &rr, case)

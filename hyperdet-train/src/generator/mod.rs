@@ -326,6 +326,8 @@ pub struct GenBench {
     pub eval_ms: f64,
     /// Median ms of one training step (loss, backward, Adam, EMA) of the batch.
     pub train_step_ms: Option<f64>,
+    /// The loss of the last training step timed (the step fails where it is not finite).
+    pub train_loss: Option<f64>,
     /// Median ms per keyframe of the full sampler.
     pub sample_ms_per_keyframe: Option<f64>,
     /// A one-step student of this network per keyframe (one evaluation of the batch / k),
@@ -414,6 +416,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         let _ = out.into_data();
         Ok(())
     })?;
+    let mut train_loss = None;
     let train_step_ms = if a.no_train {
         None
     } else {
@@ -423,6 +426,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         let mut state = crate::run::optim::AdamState::default();
         let opt = cfg.train.optimizer();
         let mut step_rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let last = &mut train_loss;
         Some(time(&mut || {
             let l = train::loss(
                 &cfg,
@@ -432,6 +436,16 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
                 &views,
                 &mut step_rng,
             )?;
+            let value = l
+                .clone()
+                .into_data()
+                .convert::<f64>()
+                .try_to_vec::<f64>()
+                .map_err(|e| anyhow::anyhow!("reading the loss: {e:?}"))?[0];
+            if !value.is_finite() {
+                anyhow::bail!("training step: the loss is {value}");
+            }
+            *last = Some(value);
             let grads = GradientsParams::from_grads(l.backward(), &model);
             let (m, ..) = crate::run::optim::step(model.clone(), grads, &mut state, &opt, 1000);
             model = m;
@@ -468,6 +482,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         nfe: cfg.nfe(),
         eval_ms,
         train_step_ms,
+        train_loss,
         sample_ms_per_keyframe,
         one_step_ms_per_keyframe: eval_ms / k as f64,
         sampler_over_one_step: sample_ms_per_keyframe.map(|s| s / (eval_ms / k as f64)),
@@ -490,9 +505,10 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
             b.gflops_per_eval
         );
         println!(
-            "  one denoiser evaluation {:.0} ms; training step {} ms; sampling (NFE {}) {} ms per keyframe ({:.1} GFLOPs); peak RSS {} MiB",
+            "  one denoiser evaluation {:.0} ms; training step {} ms (loss {}); sampling (NFE {}) {} ms per keyframe ({:.1} GFLOPs); peak RSS {} MiB",
             b.eval_ms,
             o(b.train_step_ms),
+            b.train_loss.map_or("-".into(), |l| format!("{l:.4}")),
             b.nfe,
             o(b.sample_ms_per_keyframe),
             b.gflops_per_keyframe_sample,

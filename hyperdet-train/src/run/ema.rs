@@ -53,8 +53,13 @@ impl ModuleMapper for Blend {
         let autodiff = tensor.is_autodiff();
         let require_grad = tensor.is_require_grad();
         let e = tensor.inner();
-        let theta: Tensor<D> = theta.clone().to_device(&e.device()).reshape(shape);
-        let mut t = e.mul_scalar(self.mu) + theta.mul_scalar(1.0 - self.mu);
+        let mut t = match host_blend(&e, theta, self.mu) {
+            Some(t) => t.reshape(shape),
+            None => {
+                let theta: Tensor<D> = theta.clone().to_device(&e.device()).reshape(shape);
+                e.mul_scalar(self.mu) + theta.mul_scalar(1.0 - self.mu)
+            }
+        };
         if autodiff {
             t = t.autodiff();
         }
@@ -63,6 +68,36 @@ impl ModuleMapper for Blend {
         }
         Param::from_mapped_value(id, t, mapper)
     }
+}
+
+/// `e mu + theta (1 - mu)` on host buffers where both live on the CPU backend as `f32`: the
+/// same `f32` operations as the tensor path (the scalars rounded to `f32` as burn's CPU backend
+/// rounds them), so the same bits, without three tensor operations per parameter. `None`
+/// elsewhere.
+fn host_blend<const D: usize>(e: &Tensor<D>, theta: &Tensor<1>, mu: f64) -> Option<Tensor<1>> {
+    use burn::backend::Flex;
+    use burn::tensor::DType;
+    use hyperdet_kernels::autodiff::host_f32;
+    if e.dtype() != DType::F32 || theta.dtype() != DType::F32 {
+        return None;
+    }
+    let ep = e.clone().try_into_primitive::<Flex>().ok()?;
+    let tp = theta.clone().try_into_primitive::<Flex>().ok()?;
+    let (ev, tv) = (host_f32(&ep), host_f32(&tp));
+    if ev.len() != tv.len() {
+        return None;
+    }
+    let (a, b) = (mu as f32, (1.0 - mu) as f32);
+    let out: Vec<f32> = ev
+        .iter()
+        .zip(tv.iter())
+        .map(|(&x, &y)| x * a + y * b)
+        .collect();
+    let n = out.len();
+    Some(Tensor::from_data(
+        burn::tensor::TensorData::new(out, [n]),
+        &e.device(),
+    ))
 }
 
 /// One EMA step: `ema <- mu ema + (1 - mu) model`, tensor by tensor. `mu` in `[0, 1]`;

@@ -134,6 +134,13 @@ impl ModuleMapper for Step<'_> {
         let require_grad = tensor.is_require_grad();
         let p = tensor.inner().reshape([n]);
         let device = p.device();
+        if let Some(p) = self.host(i, &p, &grad.clone().reshape([n])) {
+            let mut t = Tensor::from_inner(p.reshape(shape));
+            if require_grad {
+                t = t.require_grad();
+            }
+            return Param::from_mapped_value(id, t, mapper);
+        }
         let g = grad.reshape([n]).mul_scalar(self.clip);
         let (m, v) = match self.state.moments[i].take() {
             Some(mo) if mo.m.len() == n => (
@@ -165,6 +172,53 @@ impl ModuleMapper for Step<'_> {
             t = t.require_grad();
         }
         Param::from_mapped_value(id, t, mapper)
+    }
+}
+
+impl Step<'_> {
+    /// The update of tensor `i` on host buffers where parameter and gradient live on the CPU
+    /// backend as `f32`: the moments stay the host vectors of [`AdamState`] (no tensors made
+    /// of them and read back), and each value goes through the same `f32` operations in the
+    /// same order as the tensor path below (scalars rounded to `f32` as burn's CPU backend
+    /// rounds them; no fused multiply-add), so both give the same bits. `None` elsewhere.
+    fn host(&mut self, i: usize, p: &Tensor<1>, g: &Tensor<1>) -> Option<Tensor<1>> {
+        use burn::backend::Flex;
+        use burn::tensor::DType;
+        use hyperdet_kernels::autodiff::host_f32;
+        if p.dtype() != DType::F32 || g.dtype() != DType::F32 {
+            return None;
+        }
+        let pp = p.clone().try_into_primitive::<Flex>().ok()?;
+        let gp = g.clone().try_into_primitive::<Flex>().ok()?;
+        let (pv, gv) = (host_f32(&pp), host_f32(&gp));
+        let n = pv.len();
+        let mut mo = match self.state.moments[i].take() {
+            Some(mo) if mo.m.len() == n && mo.v.len() == n => mo,
+            _ => Moments {
+                m: vec![0.0; n],
+                v: vec![0.0; n],
+            },
+        };
+        let k = self.state.step as i32;
+        let f = |x: f64| x as f32;
+        let (clip, b1, nb1) = (f(self.clip), f(self.beta1), f(1.0 - self.beta1));
+        let (b2, nb2) = (f(self.beta2), f(1.0 - self.beta2));
+        let (bc1, bc2) = (f(1.0 - self.beta1.powi(k)), f(1.0 - self.beta2.powi(k)));
+        let (decay, lr, eps) = (f(1.0 - self.lr * self.wd), f(self.lr), f(EPS));
+        let mut out = Vec::with_capacity(n);
+        for (((&p, &g), m), v) in pv.iter().zip(gv.iter()).zip(&mut mo.m).zip(&mut mo.v) {
+            let g = g * clip;
+            *m = *m * b1 + g * nb1;
+            *v = *v * b2 + (g * g) * nb2;
+            let denom = (*v / bc2).sqrt() + eps;
+            let update = (*m / bc1) / denom;
+            out.push(p * decay - update * lr);
+        }
+        self.state.moments[i] = Some(mo);
+        Some(Tensor::from_data(
+            burn::tensor::TensorData::new(out, [n]),
+            &p.device(),
+        ))
     }
 }
 
