@@ -226,11 +226,16 @@ fn host_conv(
     ))
 }
 
-/// Floats one band of unfolded input may hold (32 MiB): a convolution whose unfolded sample is
-/// larger runs over bands of output rows ([`band_rows`]), so that a 512 px map with 128 input
-/// channels (1.2 GB unfolded per sample) never holds more than this per thread. Every
-/// convolution of the 64 px and 128 px UNets fits in one band.
-const COL_BUDGET: usize = 1 << 23;
+/// Floats one band of unfolded input may hold (512 KiB, a Zen 1 core's L2): the unfolded
+/// input is written and at once read by the product band by band, so that it stays in cache, and
+/// a 512 px map with 128 input channels (1.2 GB unfolded per sample) never holds more than this
+/// per thread. Measured on a Zen 1 core (one thread, two alternating runs each): with 8 Mi
+/// floats (every convolution of the 64 and 128 px `gen_mini` nets in one band) the evaluation
+/// of three views took 111-116 ms at 64 px and 709-988 ms at 128 px, the training step 312-339
+/// and 1821-1917 ms; with 128 Ki floats 82-83 and 273-283 ms at 64 px; at 128 px 64 Ki and
+/// 256 Ki floats gave 388-464 ms and 1204-1342 ms; 32 Ki floats was slower again (93-98 ms at
+/// 64 px).
+const COL_BUDGET: usize = 1 << 17;
 
 #[cfg(test)]
 thread_local! {

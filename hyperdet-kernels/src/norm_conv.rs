@@ -254,8 +254,7 @@ fn norm_backward(
     let mut s1 = vec![0.0f64; c];
     let mut s2 = vec![0.0f64; c];
     let one_plus = |ch: usize| 1.0 + film.map_or(0.0, |(s, _)| f64::from(s[ch]));
-    for g in 0..n.groups {
-        let (_, inv) = st[g];
+    for (g, &(_, inv)) in st.iter().enumerate().take(n.groups) {
         let (mut sdz, mut sdzz) = (0.0f64, 0.0f64);
         for ch in g * cg..(g + 1) * cg {
             let rows = ch * p..(ch + 1) * p;
