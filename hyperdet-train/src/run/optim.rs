@@ -114,6 +114,9 @@ struct Step<'a> {
     beta2: f64,
     wd: f64,
     clip: f64,
+    /// Take the host-buffer path where it applies (off only in the test that holds it
+    /// against the tensor path).
+    host: bool,
 }
 
 const EPS: f64 = 1e-8;
@@ -134,7 +137,11 @@ impl ModuleMapper for Step<'_> {
         let require_grad = tensor.is_require_grad();
         let p = tensor.inner().reshape([n]);
         let device = p.device();
-        if let Some(p) = self.host(i, &p, &grad.clone().reshape([n])) {
+        if let Some(p) = self
+            .host
+            .then(|| self.host(i, &p, &grad.clone().reshape([n])))
+            .flatten()
+        {
             let mut t = Tensor::from_inner(p.reshape(shape));
             if require_grad {
                 t = t.require_grad();
@@ -225,10 +232,22 @@ impl Step<'_> {
 /// One optimiser step; returns `(lr, beta1, gradient norm before clipping)`.
 pub fn step<M: Module>(
     model: M,
+    grads: GradientsParams,
+    state: &mut AdamState,
+    cfg: &AdamOneCycle,
+    total_steps: usize,
+) -> (M, f64, f64, f64) {
+    step_on(model, grads, state, cfg, total_steps, true)
+}
+
+/// [`step`], with the host-buffer path on or off.
+fn step_on<M: Module>(
+    model: M,
     mut grads: GradientsParams,
     state: &mut AdamState,
     cfg: &AdamOneCycle,
     total_steps: usize,
+    host: bool,
 ) -> (M, f64, f64, f64) {
     let (lr, beta1) = one_cycle(cfg, state.step, total_steps);
     let norm = grad_norm(&model, &grads);
@@ -247,6 +266,7 @@ pub fn step<M: Module>(
         beta2: cfg.beta2,
         wd: cfg.weight_decay,
         clip,
+        host,
     };
     let model = model.map(&mut s);
     (model, lr, beta1, norm)
@@ -280,5 +300,98 @@ mod tests {
         assert!((lr - 5.5e-4).abs() < 1e-12 && (b - 0.90).abs() < 1e-12);
         let (lr, b) = one_cycle(&c, 100, 100);
         assert!((lr - 1e-8).abs() < 1e-15 && (b - 0.95).abs() < 1e-12);
+    }
+
+    use crate::run::checkpoint::module_tensors;
+    use crate::run::seed::seeded_init;
+    use burn::nn::{Linear, LinearConfig};
+    use burn::tensor::{Device, TensorData};
+
+    fn values(m: &Linear) -> Vec<Vec<f32>> {
+        module_tensors(m).into_iter().map(|f| f.data).collect()
+    }
+
+    /// Five steps of a linear layer on a fixed batch, loss `sum((W x + b)^2)`, with the
+    /// host-buffer path on or off; returns the parameters after each step.
+    fn run(host: bool, c: &AdamOneCycle) -> Vec<Vec<Vec<f32>>> {
+        let device = Device::flex().autodiff();
+        let mut m: Linear = seeded_init(&device, 7, || {
+            Ok::<_, ()>(LinearConfig::new(5, 3).init(&device))
+        })
+        .unwrap();
+        let x: Vec<f32> = (0..20)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) / 3.0)
+            .collect();
+        let x = Tensor::<2>::from_data(TensorData::new(x, [4, 5]), &device);
+        let mut state = AdamState::default();
+        let mut out = Vec::new();
+        for _ in 0..5 {
+            let y = m.forward(x.clone());
+            let loss = (y.clone() * y).sum();
+            let grads = GradientsParams::from_grads(loss.backward(), &m);
+            m = step_on(m, grads, &mut state, c, 10, host).0;
+            out.push(values(&m));
+        }
+        out
+    }
+
+    /// The host path gives the tensor path's bits, step for step (both clipped and not).
+    #[test]
+    fn host_path_matches_the_tensor_path_bit_for_bit() {
+        for clip in [10.0, 0.05] {
+            let c = AdamOneCycle {
+                grad_clip: clip,
+                ..cfg()
+            };
+            let (a, b) = (run(true, &c), run(false, &c));
+            assert_eq!(a, b, "clip {clip}");
+            // the steps moved the parameters
+            assert_ne!(a[0], a[4]);
+        }
+    }
+
+    /// The first step against the update written out in f64: with m = v = 0 and k = 1 the
+    /// bias-corrected ratio is g / (|g| + eps), so each parameter moves by about lr sign(g)
+    /// after the decay.
+    #[test]
+    fn first_step_is_the_written_out_update() {
+        let c = cfg();
+        let device = Device::flex().autodiff();
+        let m: Linear = seeded_init(&device, 7, || {
+            Ok::<_, ()>(LinearConfig::new(5, 3).init(&device))
+        })
+        .unwrap();
+        let before = values(&m);
+        let x: Vec<f32> = (0..20)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) / 3.0)
+            .collect();
+        let x = Tensor::<2>::from_data(TensorData::new(x, [4, 5]), &device);
+        let y = m.forward(x);
+        let grads = GradientsParams::from_grads((y.clone() * y).sum().backward(), &m);
+        let gw: Vec<f32> = grads
+            .get::<2>(m.weight.id)
+            .unwrap()
+            .into_data()
+            .to_vec()
+            .unwrap();
+        let norm = grad_norm(&m, &grads);
+        let clip = if norm > c.grad_clip {
+            c.grad_clip / (norm + 1e-6)
+        } else {
+            1.0
+        };
+        let mut state = AdamState::default();
+        let after = values(&step(m, grads, &mut state, &c, 10).0);
+        let (lr, b1) = one_cycle(&c, 0, 10);
+        // module_tensors lists the weight first (burn stores it [d_in, d_out], as is the gradient)
+        for (i, (&p, &g)) in before[0].iter().zip(&gw).enumerate() {
+            let g = g as f64 * clip;
+            let m1 = (1.0 - b1) * g;
+            let v1 = (1.0 - c.beta2) * g * g;
+            let upd = (m1 / (1.0 - b1)) / ((v1 / (1.0 - c.beta2)).sqrt() + EPS);
+            let want = p as f64 * (1.0 - lr * c.weight_decay) - lr * upd;
+            let got = after[0][i] as f64;
+            assert!((got - want).abs() < 1e-6, "weight {i}: {got} vs {want}");
+        }
     }
 }
