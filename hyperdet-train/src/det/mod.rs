@@ -5,9 +5,11 @@ pub mod config;
 pub mod data;
 pub mod train;
 
+use crate::run::train_loop::RunArgs;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use hyperdet_data::Dataset;
+use hyperdet_data::stats::median;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -19,28 +21,16 @@ pub use train::{TrainOptions, TrainOutcome, detect_main, train};
 pub struct TrainDetArgs {
     /// Experiment config (TOML; see `experiments/`).
     pub config: PathBuf,
-    /// Start from scratch even if the run directory has a checkpoint.
-    #[arg(long)]
-    pub restart: bool,
     /// Skip the evaluation at the end.
     #[arg(long)]
     pub no_eval: bool,
-    /// Override `data.root`.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Override `out_dir`.
-    #[arg(long)]
-    pub out_dir: Option<PathBuf>,
-    /// Stop after this many steps in all (a checkpoint is written; rerun to resume).
-    #[arg(long)]
-    pub stop_after: Option<usize>,
-    /// Compute on this device (default: the config's `device`, else cpu).
-    #[arg(long, value_enum)]
-    pub device: Option<DeviceChoice>,
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
-pub fn train_det_main(a: &TrainDetArgs) -> Result<()> {
-    let mut cfg = ExperimentConfig::load(&a.config)?;
+pub fn train_det_main(args: &TrainDetArgs) -> Result<()> {
+    let a = &args.run;
+    let mut cfg = ExperimentConfig::load(&args.config)?;
     if let Some(d) = &a.data {
         cfg.data.root = d.clone();
     }
@@ -56,20 +46,18 @@ pub fn train_det_main(a: &TrainDetArgs) -> Result<()> {
         &TrainOptions {
             resume: !a.restart,
             stop_after_steps: a.stop_after,
-            no_eval: a.no_eval,
+            no_eval: args.no_eval,
             quiet: false,
         },
     )?;
-    let mut ms = out.step_ms.clone();
-    ms.sort_by(f64::total_cmp);
-    let median = ms.get(ms.len() / 2).copied().unwrap_or(f64::NAN);
+    let median_ms = median(&out.step_ms);
     eprintln!(
         "{}: {} steps in all, {} this run in {:.1} s (median step {:.0} ms); run dir {}",
         cfg.name,
         out.steps,
         out.step_ms.len(),
         t0.elapsed().as_secs_f64(),
-        median,
+        median_ms,
         out.run_dir.display()
     );
     if let (Some(first), Some(last)) = (out.losses.first(), out.losses.last()) {
@@ -147,11 +135,6 @@ pub struct BenchDetArgs {
 /// Process CPU time in ms (all threads); NaN where the clock is unavailable.
 fn cpu_ms() -> f64 {
     crate::run::cputime::process_cpu_seconds().map_or(f64::NAN, |s| s * 1e3)
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 /// Forward latency per keyframe (inference, batch 1) and training step time (batch of the
@@ -247,26 +230,26 @@ pub fn bench_det_main(a: &BenchDetArgs) -> Result<()> {
     );
     println!(
         "  points per keyframe (median) {:.0}, voxels {:.0}",
-        median(points),
-        median(voxels_n)
+        median(&points),
+        median(&voxels_n)
     );
     println!(
         "  voxelize {:.2} ms, forward + decode {:.1} ms per keyframe (median; process CPU {:.1} ms)",
-        median(voxelize_ms),
-        median(fwd_ms),
-        median(fwd_cpu_ms)
+        median(&voxelize_ms),
+        median(&fwd_ms),
+        median(&fwd_cpu_ms)
     );
     println!(
         "  end to end (voxelize + forward + decode) {:.1} ms per keyframe (median)",
-        median(decode_ms)
+        median(&decode_ms)
     );
     if step_ms.is_empty() {
         println!("  training step: not timed (--no-train)");
     } else {
         println!(
             "  training step (batch {bs}, forward + loss + backward + optimiser) {:.0} ms (median; process CPU {:.0} ms)",
-            median(step_ms),
-            median(step_cpu_ms)
+            median(&step_ms),
+            median(&step_cpu_ms)
         );
     }
     Ok(())

@@ -9,7 +9,9 @@ pub mod enhance;
 pub mod train;
 
 use crate::device::DeviceChoice;
+use crate::run::train_loop::RunArgs;
 use anyhow::{Result, bail};
+use hyperdet_data::stats::median;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -22,21 +24,8 @@ pub use train::{GenTrainOptions, GenTrainOutcome, train_gen};
 pub struct TrainGenArgs {
     /// Generator config (TOML; see `experiments/gen_*.toml`).
     pub config: PathBuf,
-    /// Start from scratch even if the run directory has a checkpoint.
-    #[arg(long)]
-    pub restart: bool,
-    /// Override `data.root`.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Override `out_dir`.
-    #[arg(long)]
-    pub out_dir: Option<PathBuf>,
-    /// Stop after this many steps in all (a checkpoint is written; rerun to resume).
-    #[arg(long)]
-    pub stop_after: Option<usize>,
-    /// Compute on this device (default: the config's `device`, else cpu).
-    #[arg(long, value_enum)]
-    pub device: Option<DeviceChoice>,
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 fn load(
@@ -54,14 +43,9 @@ fn load(
     Ok(cfg)
 }
 
-fn median(v: &[f64]) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
-pub fn train_gen_main(a: &TrainGenArgs) -> Result<()> {
-    let cfg = load(&a.config, &a.data, &a.out_dir)?;
+pub fn train_gen_main(args: &TrainGenArgs) -> Result<()> {
+    let a = &args.run;
+    let cfg = load(&args.config, &a.data, &a.out_dir)?;
     let t0 = Instant::now();
     let out = train_gen(
         &cfg,
@@ -104,25 +88,13 @@ pub fn train_gen_main(a: &TrainGenArgs) -> Result<()> {
 pub struct DistillArgs {
     /// Distillation config (TOML; names its EDM teacher's config; see `experiments/distill_*.toml`).
     pub config: PathBuf,
-    /// Start from scratch even if the run directory has a checkpoint.
-    #[arg(long)]
-    pub restart: bool,
-    /// Override the teacher's `data.root`.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Override `out_dir` (of both the teacher's run and this one).
-    #[arg(long)]
-    pub out_dir: Option<PathBuf>,
-    /// Stop after this many steps in all (a checkpoint is written; rerun to resume).
-    #[arg(long)]
-    pub stop_after: Option<usize>,
-    /// Compute on this device (default: the config's `device`, else the teacher's, else cpu).
-    #[arg(long, value_enum)]
-    pub device: Option<DeviceChoice>,
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
-pub fn distill_main(a: &DistillArgs) -> Result<()> {
-    let d = Distill::load(&a.config, a.data.as_deref(), a.out_dir.as_deref())?;
+pub fn distill_main(args: &DistillArgs) -> Result<()> {
+    let a = &args.run;
+    let d = Distill::load(&args.config, a.data.as_deref(), a.out_dir.as_deref())?;
     let t0 = Instant::now();
     let out = distill(
         &d,
@@ -326,6 +298,8 @@ pub struct GenBench {
     pub eval_ms: f64,
     /// Median ms of one training step (loss, backward, Adam, EMA) of the batch.
     pub train_step_ms: Option<f64>,
+    /// The loss of the last training step timed (the step fails where it is not finite).
+    pub train_loss: Option<f64>,
     /// Median ms per keyframe of the full sampler.
     pub sample_ms_per_keyframe: Option<f64>,
     /// A one-step student of this network per keyframe (one evaluation of the batch / k),
@@ -384,6 +358,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
     let views = train::view_indices(k);
     let unet = cfg.net.unet();
     let cost = hyperdet_gen::flops::unet_cost(&unet, r, true)?;
+    let formulation = cfg.formulation();
     let choice = DeviceChoice::resolve(a.device, cfg.device);
     let plain = crate::device::open(choice)?;
     eprintln!("device {}", crate::device::describe(choice, &plain));
@@ -414,6 +389,7 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         let _ = out.into_data();
         Ok(())
     })?;
+    let mut train_loss = None;
     let train_step_ms = if a.no_train {
         None
     } else {
@@ -423,15 +399,25 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         let mut state = crate::run::optim::AdamState::default();
         let opt = cfg.train.optimizer();
         let mut step_rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let last = &mut train_loss;
         Some(time(&mut || {
-            let l = train::loss(
-                &cfg,
+            let l = formulation.loss(
                 &model,
                 tensor(&x0v, &ad),
                 tensor(&cv, &ad),
                 &views,
                 &mut step_rng,
             )?;
+            let value = l
+                .clone()
+                .into_data()
+                .convert::<f64>()
+                .try_to_vec::<f64>()
+                .map_err(|e| anyhow::anyhow!("reading the loss: {e:?}"))?[0];
+            if !value.is_finite() {
+                anyhow::bail!("training step: the loss is {value}");
+            }
+            *last = Some(value);
             let grads = GradientsParams::from_grads(l.backward(), &model);
             let (m, ..) = crate::run::optim::step(model.clone(), grads, &mut state, &opt, 1000);
             model = m;
@@ -450,7 +436,8 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         };
         Some(
             time(&mut || {
-                let s = train::sample_with(&cfg, &net, tensor(&cv, &plain), noise.clone())?;
+                let z = vec![tensor(&noise, &plain)];
+                let s = formulation.sample_from(&net, tensor(&cv, &plain), &views, z)?;
                 let _ = s.x.into_data();
                 Ok(())
             })? / k as f64,
@@ -464,10 +451,11 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
         threads: rayon::current_num_threads(),
         params: cost.params,
         gflops_per_eval: cost.gflops(),
-        gflops_per_keyframe_sample: cost.gflops() * 3.0 * cfg.nfe() as f64,
+        gflops_per_keyframe_sample: formulation.gflops(&unet, r, 3)?,
         nfe: cfg.nfe(),
         eval_ms,
         train_step_ms,
+        train_loss,
         sample_ms_per_keyframe,
         one_step_ms_per_keyframe: eval_ms / k as f64,
         sampler_over_one_step: sample_ms_per_keyframe.map(|s| s / (eval_ms / k as f64)),
@@ -490,9 +478,10 @@ pub fn bench_gen_main(a: &BenchGenArgs) -> Result<()> {
             b.gflops_per_eval
         );
         println!(
-            "  one denoiser evaluation {:.0} ms; training step {} ms; sampling (NFE {}) {} ms per keyframe ({:.1} GFLOPs); peak RSS {} MiB",
+            "  one denoiser evaluation {:.0} ms; training step {} ms (loss {}); sampling (NFE {}) {} ms per keyframe ({:.1} GFLOPs); peak RSS {} MiB",
             b.eval_ms,
             o(b.train_step_ms),
+            b.train_loss.map_or("-".into(), |l| format!("{l:.4}")),
             b.nfe,
             o(b.sample_ms_per_keyframe),
             b.gflops_per_keyframe_sample,
