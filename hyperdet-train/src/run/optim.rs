@@ -372,7 +372,7 @@ mod tests {
             .get::<2>(m.weight.id)
             .unwrap()
             .into_data()
-            .to_vec()
+            .try_to_vec::<f32>()
             .unwrap();
         let norm = grad_norm(&m, &grads);
         let clip = if norm > c.grad_clip {
