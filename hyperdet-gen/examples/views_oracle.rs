@@ -1,9 +1,10 @@
 //! Occupancy statistics and oracle recovery on a synthetic world's refine cache (a sanity
-//! check of the views and recovery, `docs/views-recovery.md`): for R = 64, 128, 512, the mean
+//! check of the views and recovery, `docs/views-recovery.md`): for R = 64, 128, 256, 512, the mean
 //! occupied pixels per view of the condition `Proj(P~)` and the target `Proj(P_tar)`, then
 //! "oracle" recovery: the predicted views are the target views themselves (a perfect
-//! generator), recovered under each fusion rule with and without skipping explained cells,
-//! scored with the Table 3 metrics (foreground of `P^` vs foreground of `P_tar`, tau 0.5 m).
+//! generator), recovered under two fusion rules with and without skipping explained cells,
+//! scored with the Table 3 metrics (`P~ + F^` and `F^` alone against the foreground of
+//! `P_tar`: CD, CD-L2, HD, F at 0.25 / 0.5 / 1 m).
 //! `cargo run --release -p hyperdet-gen --example views_oracle -- ROOT CACHE [N_KEYFRAMES]`
 
 use hyperdet_data::cloud::Origin;
@@ -51,7 +52,7 @@ fn main() {
         count(Origin::Pseudo)
     );
     let q = QualityConfig::default();
-    for r in [64usize, 128, 512] {
+    for r in [64usize, 128, 256, 512] {
         let vc = ViewConfig {
             resolution: r,
             ..Default::default()
@@ -94,13 +95,26 @@ fn main() {
             100.0 * outside[0] / nf,
             100.0 * outside[1] / nf
         );
-        for rule in [
-            FusionRule::AllThree,
-            FusionRule::BevAndEither,
-            FusionRule::BevArgmaxZ,
-        ] {
+        let c = |v: Option<f64>| v.unwrap_or(f64::NAN);
+        let line = |what: &str, m: &hyperdet_gen::quality::MeanMetrics| {
+            format!(
+                "{what}: CD {:.4} CD-L2 {:.4} HD {:.4} P {:.4} R {:.4} F@0.25 {:.4} F@0.5 {:.4} F@1 {:.4}",
+                c(m.chamfer),
+                c(m.chamfer_l2),
+                c(m.hausdorff),
+                m.precision,
+                m.recall,
+                m.f_at[0],
+                m.f_at[1],
+                m.f_at[2]
+            )
+        };
+        for rule in [FusionRule::AllThree, FusionRule::BevArgmaxZ] {
             for skip in [false, true] {
                 for filling in [Filling::None, Filling::ZRun] {
+                    if filling == Filling::ZRun && (skip || rule != FusionRule::AllThree) {
+                        continue;
+                    }
                     let rc = RecoveryConfig {
                         rule,
                         skip_explained: skip,
@@ -115,31 +129,18 @@ fn main() {
                         fq.push(frame_quality(&rec.cloud, c, boxes, &vc, &q).unwrap());
                     }
                     let s = summarize(&fq, q.tau);
-                    let g = s.generated;
                     let fg_gen: f64 =
                         fq.iter().map(|f| f.generated_points as f64).sum::<f64>() / nf;
-                    println!(
-                        "R {r}: oracle {rule:?} skip_explained {skip} {filling:?}: generated {:.0}/kf ({fg_gen:.0} in boxes), CD {:.4} HD {:.4} P {:.4} R {:.4} F@{} {:.4} ({} kf)",
+                    let head = format!(
+                        "R {r}: oracle {rule:?} skip_explained {skip} {filling:?}: generated {:.0}/kf ({fg_gen:.0} in boxes), {} kf",
                         generated as f64 / nf,
-                        g.chamfer.unwrap_or(f64::NAN),
-                        g.hausdorff.unwrap_or(f64::NAN),
-                        g.precision,
-                        g.recall,
-                        g.tau,
-                        g.f_score,
                         s.frames
                     );
+                    println!("{head}");
+                    println!("  {}", line("P~ + F^", &s.generated));
+                    println!("  {}", line("F^ alone", &s.generated_only));
                     if rule == FusionRule::AllThree && !skip && filling == Filling::None {
-                        let c = s.condition;
-                        println!(
-                            "R {r}: condition alone: CD {:.4} HD {:.4} P {:.4} R {:.4} F@{} {:.4}",
-                            c.chamfer.unwrap_or(f64::NAN),
-                            c.hausdorff.unwrap_or(f64::NAN),
-                            c.precision,
-                            c.recall,
-                            c.tau,
-                            c.f_score
-                        );
+                        println!("  {}", line("condition alone P~", &s.condition));
                     }
                 }
             }

@@ -11,14 +11,16 @@
 //!   [`QualityConfig::within_extent`] (default), inside the views' extent: the generator
 //!   cannot place points beyond it, and target foreground out there (TruckScenes' boxes reach
 //!   far past 50 m) would only measure the extent, not the generation;
-//! - prediction `P` = foreground of `P^` (measured and generated points);
+//! - prediction `P` = foreground of `P^ = P~ + F^` (measured and generated points), and, scored
+//!   apart, the generated foreground `F^` alone (its generated points inside the boxes);
 //! - target `G` = foreground of `P_tar` under [`QualityConfig::target`] (default measured and
 //!   pseudo points, the paper's final target);
 //! - the "condition alone" sanity figure: `P` = foreground of `P~` (the target cloud's
 //!   measured returns) against the same `G`, i.e. what the refined radar has before generation;
 //! - metrics from [`hyperdet_data::metrics::set_metrics`]: `CD = mean_g d(g, P) + mean_p d(p, G)`
-//!   (unsquared, summed), `HD = max(max_g d(g, P), max_p d(p, G))`, F-score at `tau`
-//!   (precision on `P`, recall on `G`, inclusive), metres;
+//!   (unsquared, summed), `CD-L2 = mean_g d(g, P)^2 + mean_p d(p, G)^2` (squared, summed; m^2),
+//!   `HD = max(max_g d(g, P), max_p d(p, G))`, F-score at `tau` (precision on `P`, recall on
+//!   `G`, inclusive) and at 0.25, 0.5 and 1 m ([`hyperdet_data::metrics::F_TAUS`]), metres;
 //! - averaging: keyframes whose target foreground is empty have nothing to compare and are
 //!   left out (counted); CD and HD are averaged over the keyframes where they are defined (an
 //!   empty prediction against a non-empty target has none: counted), precision, recall and F
@@ -126,8 +128,10 @@ pub struct FrameQuality {
     pub generated_points: usize,
     /// Condition foreground points (measured inside boxes).
     pub condition_points: usize,
-    /// Foreground of `P^` against `G`.
+    /// Foreground of `P^ = P~ + F^` against `G`.
     pub generated: SetMetrics,
+    /// The generated foreground `F^` alone against `G`.
+    pub generated_only: SetMetrics,
     /// Foreground of `P~` against `G`.
     pub condition: SetMetrics,
 }
@@ -161,14 +165,15 @@ pub fn frame_quality(
         matches!(o, Origin::Measured | Origin::Generated)
     });
     let c = foreground(target, &boxes, extent, |o| o == Origin::Measured);
-    let generated_points = foreground(hyper, &boxes, extent, |o| o == Origin::Generated).len();
+    let f = foreground(hyper, &boxes, extent, |o| o == Origin::Generated);
     let err = |cloud| move |source| QualityError::Metrics { cloud, source };
     Ok(FrameQuality {
         target_points: g.len(),
         predicted_points: p.len(),
-        generated_points,
+        generated_points: f.len(),
         condition_points: c.len(),
         generated: set_metrics(&g, &p, cfg.tau).map_err(err("hyper"))?,
+        generated_only: set_metrics(&g, &f, cfg.tau).map_err(err("generated"))?,
         condition: set_metrics(&g, &c, cfg.tau).map_err(err("target"))?,
     })
 }
@@ -178,6 +183,8 @@ pub fn frame_quality(
 pub struct MeanMetrics {
     /// Mean CD over `defined` keyframes, `None` when there is none.
     pub chamfer: Option<f64>,
+    /// Mean CD-L2 (squared distances) over `defined` keyframes.
+    pub chamfer_l2: Option<f64>,
     /// Mean HD over `defined` keyframes.
     pub hausdorff: Option<f64>,
     /// Keyframes where CD and HD are defined (non-empty prediction).
@@ -187,6 +194,8 @@ pub struct MeanMetrics {
     /// Mean of the per-keyframe F-scores (not the F of the mean precision and recall).
     pub f_score: f64,
     pub tau: f32,
+    /// Mean per-keyframe F-scores at 0.25, 0.5 and 1 m ([`hyperdet_data::metrics::F_TAUS`]).
+    pub f_at: [f64; 3],
 }
 
 /// Table 3 over a split.
@@ -196,29 +205,33 @@ pub struct QualitySummary {
     pub frames: usize,
     /// Keyframes left out because their target foreground is empty.
     pub empty_target: usize,
-    /// Foreground of `P^` against the target.
+    /// Foreground of `P^ = P~ + F^` against the target.
     pub generated: MeanMetrics,
+    /// The generated foreground `F^` alone against the target.
+    pub generated_only: MeanMetrics,
     /// Foreground of `P~` against the target (what generation starts from).
     pub condition: MeanMetrics,
 }
 
 fn mean_of<'a>(ms: impl Iterator<Item = &'a SetMetrics> + Clone, tau: f32) -> MeanMetrics {
     let n = ms.clone().count();
-    let defined: Vec<(f64, f64)> = ms
+    let defined: Vec<(f64, f64, f64)> = ms
         .clone()
-        .filter_map(|m| Some((m.chamfer?, m.hausdorff?)))
+        .filter_map(|m| Some((m.chamfer?, m.hausdorff?, m.chamfer_l2?)))
         .collect();
     let avg =
         |it: &mut dyn Iterator<Item = f64>, n: usize| (n > 0).then(|| it.sum::<f64>() / n as f64);
     let d = defined.len();
     MeanMetrics {
         chamfer: avg(&mut defined.iter().map(|x| x.0), d),
+        chamfer_l2: avg(&mut defined.iter().map(|x| x.2), d),
         hausdorff: avg(&mut defined.iter().map(|x| x.1), d),
         defined: d,
         precision: avg(&mut ms.clone().map(|m| m.precision), n).unwrap_or(0.0),
         recall: avg(&mut ms.clone().map(|m| m.recall), n).unwrap_or(0.0),
-        f_score: avg(&mut ms.map(|m| m.f_score), n).unwrap_or(0.0),
+        f_score: avg(&mut ms.clone().map(|m| m.f_score), n).unwrap_or(0.0),
         tau,
+        f_at: [0, 1, 2].map(|k| avg(&mut ms.clone().map(|m| m.f_at[k]), n).unwrap_or(0.0)),
     }
 }
 
@@ -229,6 +242,7 @@ pub fn summarize(frames: &[FrameQuality], tau: f32) -> QualitySummary {
         frames: kept.len(),
         empty_target: frames.len() - kept.len(),
         generated: mean_of(kept.iter().map(|f| &f.generated), tau),
+        generated_only: mean_of(kept.iter().map(|f| &f.generated_only), tau),
         condition: mean_of(kept.iter().map(|f| &f.condition), tau),
     }
 }
@@ -310,8 +324,18 @@ mod tests {
         let m = q.generated;
         assert!(close(m.chamfer.unwrap(), 1.0 / 3.0));
         assert!(close(m.hausdorff.unwrap(), 0.5));
+        // squared: (0 + 0 + 0.25) / 3 twice
+        assert!(close(m.chamfer_l2.unwrap(), 0.5 / 3.0));
         // tau = 0.5 is inclusive: everything matches.
         assert_eq!((m.precision, m.recall, m.f_score), (1.0, 1.0, 1.0));
+        // at 0.25 the raised point matches neither way: P = R = 2/3; at 0.5 and 1 all match.
+        assert!(close(m.f_at[0], 2.0 / 3.0) && m.f_at[1] == 1.0 && m.f_at[2] == 1.0);
+        // F^ alone = {(11,0,1), (9,0,1.5)}: d(g, F) = 1, 0, 0.5; d(f, G) = 0, 0.5.
+        let o = q.generated_only;
+        assert!(close(o.chamfer.unwrap(), 1.5 / 3.0 + 0.25));
+        assert!(close(o.chamfer_l2.unwrap(), 1.25 / 3.0 + 0.125));
+        assert!(close(o.hausdorff.unwrap(), 1.0));
+        assert!(close(o.precision, 1.0) && close(o.recall, 2.0 / 3.0));
         // Condition C = {(10,0,1)}: d(g, C) = 0, 1, 1; d(c, G) = 0.
         let c = q.condition;
         assert!(close(c.chamfer.unwrap(), 2.0 / 3.0));

@@ -12,9 +12,12 @@
 //! - **Fusion** ([`FusionRule`], swappable; the paper defers the details to its appendix, which
 //!   we do not have): for each occupied BEV cell `(x, y)` (never the whole `R^3` volume), which
 //!   heights `z` become voxels. Default: all three views agree (ALGORITHMS.md section 4).
-//! - **Explained cells** (optional, [`RecoveryConfig::skip_explained`]): a BEV cell is
+//! - **Explained cells** ([`RecoveryConfig::skip_explained`], on by default): a BEV cell is
 //!   explained when the condition's BEV pixel is occupied, i.e. a measured return of `P~` lies
-//!   in that column; such cells then yield no generated points.
+//!   in that column; such cells yield no generated points, so `F^` is the generated
+//!   *foreground* the paper recovers beside the measured radar (Sec. 3.4: "an enhanced
+//!   foreground point set F^", the measured background kept). Off, every occupied cell is
+//!   recovered again, background included (the ablation row).
 //! - **Attributes**: `(rcs, v_d, sweep, dt)` of the nearest measured return of `P~` (the
 //!   project's [`PointIndex`], one parallel batch query); the sweep names the source radar.
 //!   Origin [`Origin::Generated`]. A keyframe without any measured return has no attributes to
@@ -73,8 +76,9 @@ pub struct RecoveryConfig {
     pub threshold: f32,
     /// Default: all three views agree (ALGORITHMS.md section 4).
     pub rule: FusionRule,
-    /// Skip BEV cells already explained by a measured return (off: the paper extracts
-    /// directly, Sec. 4.3).
+    /// Skip BEV cells already explained by a measured return (default on: `F^` holds only
+    /// what the condition lacks, Sec. 3.4; off re-creates the measured background as
+    /// generated points, kept as an ablation).
     pub skip_explained: bool,
     /// Default: none (the paper found filling harmful, Sec. 4.3).
     pub filling: Filling,
@@ -89,7 +93,7 @@ impl Default for RecoveryConfig {
         Self {
             threshold: 60.0,
             rule: FusionRule::AllThree,
-            skip_explained: false,
+            skip_explained: true,
             filling: Filling::None,
             jitter_points: 3,
             seed: 0,
@@ -747,14 +751,16 @@ mod tests {
         // One measured return in BEV cell (2, 3) of object a; another far away.
         let inside = c.voxel_centre([2, 3, 0]);
         let refined = cloud_of(vec![measured(inside, 0), measured([-45.0, 45.0, 0.0], 1)]);
-        let all = recover(&pred, &refined, &c, &RecoveryConfig::default()).unwrap();
-        assert_eq!(all.stats.generated, obj_a.len() + obj_b.len());
-        assert_eq!(all.stats.explained_skipped, 0);
-        let cfg = RecoveryConfig {
-            skip_explained: true,
+        let direct = RecoveryConfig {
+            skip_explained: false,
             ..Default::default()
         };
-        let rec = recover(&pred, &refined, &c, &cfg).unwrap();
+        let all = recover(&pred, &refined, &c, &direct).unwrap();
+        assert_eq!(all.stats.generated, obj_a.len() + obj_b.len());
+        assert_eq!(all.stats.explained_skipped, 0);
+        // The default skips them.
+        assert!(RecoveryConfig::default().skip_explained);
+        let rec = recover(&pred, &refined, &c, &RecoveryConfig::default()).unwrap();
         assert_eq!(rec.stats.explained_skipped, 1);
         let want: BTreeSet<[u32; 3]> = cells(&c, obj_a.iter().chain(&obj_b).copied())
             .into_iter()

@@ -122,19 +122,85 @@ fn the_smoke_experiment_writes_every_table_and_figure_and_a_rerun_computes_nothi
         &["accumulated", "+ validation", "+ compensation"],
     );
     let t3 = t("table3");
-    assert_eq!(
-        t3["rows"].as_array().unwrap().len(),
-        4,
-        "condition alone + 3 generators"
-    );
-    assert_finite(&t3, &["CD", "HD", "F-score", "generated points / keyframe"]);
-    let sw = t("sweep-1-recovery-threshold");
-    assert_finite(&sw, &["CD", "HD", "F-score"]);
-    // Fewer points survive a higher threshold (the same samples, two thresholds).
-    let pts: Vec<f64> = column_numbers(&sw, &["generated points / keyframe"])
-        .into_iter()
-        .map(|x| x.1.unwrap())
+    let rows3 = t3["rows"].as_array().unwrap();
+    let cell = |r: &Value, c: &str| r[c].as_str().unwrap_or_default().to_string();
+    let shape: Vec<(String, String)> = rows3
+        .iter()
+        .map(|r| {
+            let setting = cell(r, "setting");
+            (
+                setting[..setting.find(' ').unwrap()].into(),
+                cell(r, "scored"),
+            )
+        })
         .collect();
+    let want: Vec<(String, String)> = [
+        ("condition", "P~"),
+        ("oracle:", "P~ + F^"),
+        ("oracle:", "F^ alone"),
+        ("diffusion", "P~ + F^"),
+        ("diffusion", "F^ alone"),
+        ("flow", "P~ + F^"),
+        ("flow", "F^ alone"),
+        ("1-step", "P~ + F^"),
+        ("1-step", "F^ alone"),
+    ]
+    .map(|(a, b)| (a.to_string(), b.to_string()))
+    .to_vec();
+    assert_eq!(
+        shape, want,
+        "condition alone, one oracle (one resolution and recovery), 3 generators x 2 sets"
+    );
+    assert_finite(
+        &t3,
+        &["F@0.25", "F@0.5", "F@1.0", "generated points / keyframe"],
+    );
+    // CD, CD-L2 and HD are defined wherever the scored set is not empty: P~ + F^ holds the
+    // measured foreground, which the smoke world's validation keyframes have.
+    let whole = |t: &Value| -> Value {
+        let mut t = t.clone();
+        let rows: Vec<Value> = t["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["scored"] != "F^ alone")
+            .cloned()
+            .collect();
+        t["rows"] = Value::Array(rows);
+        t
+    };
+    assert_finite(&whole(&t3), &["CD", "CD-L2", "HD"]);
+    // The squared form is below the plain one where every distance is under 1 m on average
+    // and above it past; either way both are non-negative and CD-L2 <= HD * CD.
+    for r in whole(&t3)["rows"].as_array().unwrap() {
+        let (cd, l2, hd) = (
+            r["CD"].as_f64().unwrap(),
+            r["CD-L2"].as_f64().unwrap(),
+            r["HD"].as_f64().unwrap(),
+        );
+        assert!(cd >= 0.0 && l2 >= 0.0 && l2 <= hd * cd + 1e-9, "{r}");
+    }
+    let sw = t("sweep-1-recovery-threshold");
+    assert_finite(&whole(&sw), &["CD", "CD-L2", "HD", "F@0.5"]);
+    // Fewer points survive a higher threshold (the same samples, two thresholds); the
+    // oracle's perfect views are exactly -1 or 1, which every threshold reads alike.
+    let pts = |oracle: bool| -> Vec<f64> {
+        sw["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| {
+                r["scored"] == "P~ + F^" && cell(r, "setting").starts_with("oracle") == oracle
+            })
+            .map(|r| r["generated points / keyframe"].as_f64().unwrap())
+            .collect()
+    };
+    let oracle = pts(true);
+    assert!(
+        oracle.len() == 2 && oracle[0] == oracle[1],
+        "the oracle is the same at thresholds 40 and 80: {oracle:?}"
+    );
+    let pts = pts(false);
     assert!(pts[0] > pts[1], "threshold 40 keeps more than 80: {pts:?}");
     let rt = t("runtime");
     let infer_rows: Vec<&Value> = rt["rows"]

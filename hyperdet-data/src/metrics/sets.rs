@@ -110,6 +110,21 @@ impl SetComparison {
         Some(mean(&self.g_to_p_sq) + mean(&self.p_to_g_sq))
     }
 
+    /// Chamfer distance over squared distances, `mean_g d(g, P)^2 + mean_p d(p, G)^2` (the
+    /// point-completion literature's CD-L2, the two means summed as in [`Self::chamfer`]; half
+    /// of it is the form that averages the two directions). 0 for two empty sets, `None` when
+    /// exactly one is empty.
+    pub fn chamfer_squared(&self) -> Option<f64> {
+        if self.both_empty() {
+            return Some(0.0);
+        }
+        if self.one_empty() {
+            return None;
+        }
+        let mean = |v: &[f32]| v.iter().map(|d| *d as f64).sum::<f64>() / v.len() as f64;
+        Some(mean(&self.g_to_p_sq) + mean(&self.p_to_g_sq))
+    }
+
     /// Hausdorff distance `max(max_g d(g, P), max_p d(p, G))`. 0 for two empty sets, `None`
     /// when exactly one is empty.
     pub fn hausdorff(&self) -> Option<f64> {
@@ -158,6 +173,8 @@ impl SetComparison {
 pub struct SetMetrics {
     /// [`SetComparison::chamfer`]; `None` when exactly one set is empty.
     pub chamfer: Option<f64>,
+    /// [`SetComparison::chamfer_squared`] (CD-L2); `None` when exactly one set is empty.
+    pub chamfer_l2: Option<f64>,
     /// [`SetComparison::hausdorff`]; `None` when exactly one set is empty.
     pub hausdorff: Option<f64>,
     /// [`SetComparison::f_score`] at `tau`.
@@ -165,9 +182,15 @@ pub struct SetMetrics {
     pub precision: f64,
     pub recall: f64,
     pub f_score: f64,
+    /// F-scores at the fixed thresholds [`F_TAUS`] (0.25, 0.5 and 1 m), whatever `tau` is.
+    pub f_at: [f64; 3],
 }
 
-/// Chamfer, Hausdorff and F-score at `tau` of `predicted` (P) against `target` (G).
+/// The F-score thresholds every [`SetMetrics`] also reports, metres.
+pub const F_TAUS: [f32; 3] = [0.25, 0.5, 1.0];
+
+/// Chamfer (as mean distance and as mean squared distance), Hausdorff and F-score at `tau`
+/// (and at [`F_TAUS`]) of `predicted` (P) against `target` (G).
 pub fn set_metrics(
     target: &[[f32; 3]],
     predicted: &[[f32; 3]],
@@ -177,11 +200,13 @@ pub fn set_metrics(
     let f = c.f_score(tau);
     Ok(SetMetrics {
         chamfer: c.chamfer(),
+        chamfer_l2: c.chamfer_squared(),
         hausdorff: c.hausdorff(),
         tau,
         precision: f.precision,
         recall: f.recall,
         f_score: f.f_score,
+        f_at: F_TAUS.map(|t| c.f_score(t).f_score),
     })
 }
 
@@ -225,6 +250,8 @@ mod tests {
         let c = SetComparison::new(&g, &p).unwrap();
         // d(g, P) = 0, 1, 2 -> mean 1; d(p, G) = 0, 3 -> mean 1.5.
         assert!(close(c.chamfer().unwrap(), 2.5));
+        // squared: (0 + 1 + 4) / 3 + (0 + 9) / 2
+        assert!(close(c.chamfer_squared().unwrap(), 5.0 / 3.0 + 4.5));
         assert!(close(c.hausdorff().unwrap(), 3.0));
         let f = c.f_score(1.0);
         // Precision: p within 1 of G: {0} -> 1/2; recall: g within 1 of P: {0, 1} -> 2/3.
@@ -244,6 +271,11 @@ mod tests {
         // Identical sets.
         let m = set_metrics(&g, &p, 1.0).unwrap();
         assert_eq!((m.chamfer, m.hausdorff), (c.chamfer(), c.hausdorff()));
+        assert_eq!(m.chamfer_l2, c.chamfer_squared());
+        // F at 0.25 and 0.5: only the shared origin matches, P = 1/2, R = 1/3 -> F = 0.4;
+        // at 1: P = 1/2, R = 2/3.
+        assert!(close(m.f_at[0], 0.4) && close(m.f_at[1], 0.4));
+        assert!(close(m.f_at[2], f.f_score));
         assert_eq!(
             (m.precision, m.recall, m.f_score),
             (f.precision, f.recall, f.f_score)

@@ -19,7 +19,7 @@ use hyperdet_gen::formulation::Formulation;
 use hyperdet_gen::quality::{FrameQuality, QualitySummary, frame_quality, summarize};
 use hyperdet_gen::recovery::{Filling, RecoveryConfig, recover, recover_batch};
 use hyperdet_gen::unet::ViewNets;
-use hyperdet_gen::views::{ViewBatch, condition_batch};
+use hyperdet_gen::views::{ViewBatch, condition_batch, target_batch};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -54,6 +54,9 @@ pub struct SweepRow {
     pub summary: QualitySummary,
     /// Mean generated points per keyframe (all, not only foreground).
     pub generated_per_frame: f64,
+    /// The same recovery from perfect views (each keyframe's own target views `Proj(P_tar)`
+    /// under the generator's target setting): the ceiling of this resolution and recovery.
+    pub oracle: Option<Box<SweepRow>>,
 }
 
 /// What an enhance run did.
@@ -374,7 +377,24 @@ pub fn enhance(g: &Generator, opts: &EnhanceOptions) -> Result<EnhanceReport> {
     };
     let mut quality = Vec::new();
     if opts.evaluate {
-        quality.push(score(cfg, &frames, &hyper, &cfg.recovery)?);
+        // Perfect views: each keyframe's target views, through the same recoveries.
+        let targets: Vec<&HyperCloud> = frames.iter().map(|f| &f.cloud).collect();
+        let perfect = target_batch(&targets, cfg.target, &cfg.views)?;
+        let oracle = |rc: &RecoveryConfig| -> Result<Box<SweepRow>> {
+            use rayon::prelude::*;
+            let clouds: Vec<HyperCloud> = (0..frames.len())
+                .into_par_iter()
+                .map(|i| Ok(recover(perfect.keyframe(i), &inputs[i], &cfg.views, rc)?.cloud))
+                .collect::<Result<_>>()?;
+            Ok(Box::new(score(cfg, &frames, &clouds, rc, None)?))
+        };
+        quality.push(score(
+            cfg,
+            &frames,
+            &hyper,
+            &cfg.recovery,
+            Some(oracle(&cfg.recovery)?),
+        )?);
         if !opts.sweep.is_empty() {
             // The sweep needs every keyframe's prediction: sample those the cache held.
             let missing: Vec<usize> = (0..frames.len()).filter(|&i| preds[i].is_none()).collect();
@@ -395,7 +415,7 @@ pub fn enhance(g: &Generator, opts: &EnhanceOptions) -> Result<EnhanceReport> {
                         Ok(recover(p, c, &cfg.views, rc)?.cloud)
                     })
                     .collect::<Result<_>>()?;
-                quality.push(score(cfg, &frames, &clouds, rc)?);
+                quality.push(score(cfg, &frames, &clouds, rc, Some(oracle(rc)?))?);
             }
         }
     }
@@ -429,6 +449,7 @@ fn score(
     frames: &[GenFrame],
     hyper: &[HyperCloud],
     rc: &RecoveryConfig,
+    oracle: Option<Box<SweepRow>>,
 ) -> Result<SweepRow> {
     use rayon::prelude::*;
     let per: Vec<FrameQuality> = frames
@@ -453,6 +474,7 @@ fn score(
         recovery: rc.clone(),
         summary: summarize(&per, cfg.quality.tau),
         generated_per_frame: generated,
+        oracle,
     })
 }
 

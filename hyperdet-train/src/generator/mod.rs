@@ -12,6 +12,8 @@ use crate::device::DeviceChoice;
 use crate::run::train_loop::RunArgs;
 use anyhow::{Result, bail};
 use hyperdet_data::stats::median;
+use hyperdet_gen::quality::MeanMetrics;
+use hyperdet_gen::recovery::RecoveryConfig;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -234,23 +236,41 @@ pub fn render(r: &EnhanceReport) -> String {
             "Table 3 metrics ({} keyframes with target foreground, tau {} m)\n",
             first.summary.frames, c.tau
         ));
-        s.push_str("| foreground | threshold | filling | CD | HD | F-score | generated pts |\n|---|---|---|---|---|---|---|\n");
-        s.push_str(&format!(
-            "| condition alone (P~) | - | - | {} | {} | {:.4} | - |\n",
-            f(c.chamfer),
-            f(c.hausdorff),
-            c.f_score
-        ));
+        s.push_str("| scored | threshold | filling | skip explained | CD | CD-L2 | HD | F@0.25 | F@0.5 | F@1.0 | generated pts |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+        let line = |what: &str, rc: Option<&RecoveryConfig>, m: &MeanMetrics, pts: Option<f64>| {
+            let (t, fill, skip) = rc.map_or(("-".into(), "-".into(), "-".into()), |rc| {
+                (
+                    rc.threshold.to_string(),
+                    format!("{:?}", rc.filling),
+                    rc.skip_explained.to_string(),
+                )
+            });
+            format!(
+                "| {what} | {t} | {fill} | {skip} | {} | {} | {} | {:.4} | {:.4} | {:.4} | {} |\n",
+                f(m.chamfer),
+                f(m.chamfer_l2),
+                f(m.hausdorff),
+                m.f_at[0],
+                m.f_at[1],
+                m.f_at[2],
+                pts.map_or("-".into(), |p| format!("{p:.0}"))
+            )
+        };
+        s.push_str(&line("condition alone (P~)", None, c, None));
         for row in &r.quality {
-            let g = &row.summary.generated;
-            s.push_str(&format!(
-                "| generated (P^) | {} | {:?} | {} | {} | {:.4} | {:.0} |\n",
-                row.recovery.threshold,
-                row.recovery.filling,
-                f(g.chamfer),
-                f(g.hausdorff),
-                g.f_score,
-                row.generated_per_frame
+            let rc = Some(&row.recovery);
+            let pts = Some(row.generated_per_frame);
+            if let Some(o) = &row.oracle {
+                let pts = Some(o.generated_per_frame);
+                s.push_str(&line("oracle P~ + F^", rc, &o.summary.generated, pts));
+                s.push_str(&line("oracle F^ alone", rc, &o.summary.generated_only, pts));
+            }
+            s.push_str(&line("generated P~ + F^", rc, &row.summary.generated, pts));
+            s.push_str(&line(
+                "generated F^ alone",
+                rc,
+                &row.summary.generated_only,
+                pts,
             ));
         }
     }

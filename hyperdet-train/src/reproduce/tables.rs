@@ -486,8 +486,38 @@ fn table2(work: &Path, stage: &str) -> Result<Option<Table>> {
     Ok(Some(t))
 }
 
-/// One generator's Table 3 row from its enhance record.
-fn table3_row(r: &Json, g: Input, row: usize) -> (Vec<Cell>, Option<Vec<Cell>>) {
+/// The rows one generator's enhance record gives Table 3.
+struct Table3Rows {
+    /// `P~ + F^` and `F^` alone.
+    generated: [Vec<Cell>; 2],
+    /// The condition alone, `P~`.
+    condition: Vec<Cell>,
+    /// Perfect views through the same recovery: `P~ + F^` and `F^` alone (none in records
+    /// written before the oracle was scored).
+    oracle: Option<[Vec<Cell>; 2]>,
+}
+
+/// The metric cells of one scored set (a `MeanMetrics` record): CD, CD-L2, HD, F at 0.25,
+/// 0.5 and 1 m.
+fn metric_cells(m: Option<&Json>) -> Vec<Cell> {
+    let m = m.cloned().unwrap_or(Json::Null);
+    let fk = |k: usize| {
+        get(&m, "f_at")
+            .and_then(|a| a.get(k))
+            .and_then(Json::as_f64)
+    };
+    vec![
+        num(f(&m, "chamfer"), 3),
+        num(f(&m, "chamfer_l2"), 3),
+        num(f(&m, "hausdorff"), 3),
+        num(fk(0), 4),
+        num(fk(1), 4),
+        num(fk(2), 4),
+    ]
+}
+
+/// One generator's Table 3 rows from its enhance record.
+fn table3_row(r: &Json, g: Input, row: usize) -> Table3Rows {
     let split = get(r, "eval_split").and_then(Json::as_str).unwrap_or("val");
     let rep = get(r, &format!("reports.{split}"))
         .cloned()
@@ -499,54 +529,104 @@ fn table3_row(r: &Json, g: Input, row: usize) -> (Vec<Cell>, Option<Vec<Cell>>) 
     let nfe = f(r, "nfe");
     let rec = get(&q, "recovery");
     let recovery = format!(
-        "threshold {}, filling {}",
+        "threshold {}, filling {}, skip explained {}",
         rec.and_then(|x| x.get("threshold"))
             .map_or("?".into(), |v| v.to_string()),
         rec.and_then(|x| x.get("filling"))
-            .map_or("?".into(), |v| v.to_string().trim_matches('"').to_string())
+            .map_or("?".into(), |v| v.to_string().trim_matches('"').to_string()),
+        rec.and_then(|x| x.get("skip_explained"))
+            .map_or("?".into(), |v| v.to_string()),
     );
     let paper = match g {
         Input::Edm => (Some(0.0974), Some(4.4692), Some(0.9047)),
         Input::Student => (Some(0.1689), Some(7.6858), Some(0.8140)),
         _ => (None, None, None),
     };
+    let px = res.map_or("?".into(), |v| format!("{v}"));
     let label = format!(
-        "{} ({} px, NFE {})",
+        "{} ({px} px, NFE {})",
         g.heading().trim_start_matches("+ "),
-        res.map_or("?".into(), |v| format!("{v}")),
         nfe.map_or("?".into(), |v| format!("{v}"))
     );
-    let generated = vec![
-        text(label),
-        text(recovery),
-        num(f(&q, "summary.generated.chamfer"), 3),
-        num(f(&q, "summary.generated.hausdorff"), 3),
-        num(f(&q, "summary.generated.f_score"), 4),
-        num(f(&q, "generated_per_frame"), 0),
-        num(paper.0, 4),
-        num(paper.1, 4),
-        num(paper.2, 4),
+    let row = |setting: String,
+               recovery: &str,
+               scored: &str,
+               m: Option<&Json>,
+               points: Option<f64>,
+               paper: (Option<f64>, Option<f64>, Option<f64>)| {
+        let mut cells = vec![text(setting), text(recovery), text(scored)];
+        cells.extend(metric_cells(m));
+        cells.push(num(points, 0));
+        cells.extend([num(paper.0, 4), num(paper.1, 4), num(paper.2, 4)]);
+        cells
+    };
+    let none = (None, None, None);
+    let points = f(&q, "generated_per_frame");
+    let generated = [
+        row(
+            label.clone(),
+            &recovery,
+            "P~ + F^",
+            get(&q, "summary.generated"),
+            points,
+            paper,
+        ),
+        row(
+            label,
+            &recovery,
+            "F^ alone",
+            get(&q, "summary.generated_only"),
+            points,
+            none,
+        ),
     ];
-    let condition = vec![
-        text("condition alone (refined cloud)"),
-        text("-"),
-        num(f(&q, "summary.condition.chamfer"), 3),
-        num(f(&q, "summary.condition.hausdorff"), 3),
-        num(f(&q, "summary.condition.f_score"), 4),
-        Cell::Num(0.0, 0),
-        num(None, 4),
-        num(None, 4),
-        num(None, 4),
-    ];
-    (generated, Some(condition))
+    let condition = row(
+        "condition alone (refined cloud)".into(),
+        "-",
+        "P~",
+        get(&q, "summary.condition"),
+        Some(0.0),
+        none,
+    );
+    let oracle = get(&q, "oracle").filter(|o| !o.is_null()).map(|o| {
+        let label = format!("oracle: perfect views ({px} px)");
+        let points = f(o, "generated_per_frame");
+        [
+            row(
+                label.clone(),
+                &recovery,
+                "P~ + F^",
+                get(o, "summary.generated"),
+                points,
+                none,
+            ),
+            row(
+                label,
+                &recovery,
+                "F^ alone",
+                get(o, "summary.generated_only"),
+                points,
+                none,
+            ),
+        ]
+    });
+    Table3Rows {
+        generated,
+        condition,
+        oracle,
+    }
 }
 
-const TABLE3_COLUMNS: [&str; 9] = [
+const TABLE3_COLUMNS: [&str; 13] = [
     "setting",
     "recovery",
+    "scored",
     "CD",
+    "CD-L2",
     "HD",
-    "F-score",
+    "F@0.25",
+    "F@0.5",
+    "F@1.0",
     "generated points / keyframe",
     "paper CD",
     "paper HD",
@@ -579,6 +659,7 @@ fn table3(
             .chain(cells)
             .collect()
     };
+    let mut oracles: Vec<Vec<String>> = Vec::new();
     for (k, (g, stage, row)) in rows.iter().enumerate() {
         let Some(r) = stage_result(work, stage)? else {
             let mut cells = vec![text(g.heading().trim_start_matches("+ ")), text(PENDING)];
@@ -586,14 +667,21 @@ fn table3(
             t.rows.push(pre(cells));
             continue;
         };
-        let (gen_row, cond) = table3_row(&r, *g, *row);
-        if with_condition
-            && k == 0
-            && let Some(c) = cond
-        {
-            t.rows.push(pre(c));
+        let rows3 = table3_row(&r, *g, *row);
+        if with_condition && k == 0 {
+            t.rows.push(pre(rows3.condition));
         }
-        t.rows.push(pre(gen_row));
+        // Each distinct oracle once, before the first generator that has it (the same
+        // resolution and recovery give the same perfect-view rows).
+        for o in rows3.oracle.into_iter().flatten() {
+            let o = pre(o);
+            let shown: Vec<String> = o.iter().map(Cell::md).collect();
+            if !oracles.contains(&shown) {
+                oracles.push(shown);
+                t.rows.push(o);
+            }
+        }
+        t.rows.extend(rows3.generated.map(&pre));
     }
     Ok(t)
 }
