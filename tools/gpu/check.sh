@@ -10,7 +10,7 @@
 # Usage: check.sh [--small] [--pack DIR] [--work DIR] [--out DIR] [--budget SECONDS] [--device D]
 #   --small    the smoke configs everywhere (the end-to-end test on a software Vulkan driver)
 #   --device   the --device of every command (default wgpu; cpu dry-runs the script itself)
-#   --pack     what pack.sh wrote (default: this script's directory if it holds bin/hyperdet,
+#   --pack     what pack.sh wrote (default: this script's directory if it holds bin/hyperdet.gz,
 #              else target/gpu-pack under the repository root)
 #   --work     scratch directory (default: a new temporary one)
 #   --out      where the table and the logs are copied (default: $OUT if set, else the work dir)
@@ -43,20 +43,32 @@ case "$budget" in
 '' | *[!0-9]*) echo "check.sh: --budget $budget: must be a whole number of seconds" >&2; exit 2 ;;
 esac
 here="$(cd "$(dirname "$0")" && pwd)"
+packed() { [ -e "$1/bin/hyperdet.gz" ] || [ -x "$1/bin/hyperdet" ]; }
 if [ -z "$pack" ]; then
-    if [ -x "$here/bin/hyperdet" ]; then pack="$here"; else pack="$here/../../target/gpu-pack"; fi
+    if packed "$here"; then pack="$here"; else pack="$here/../../target/gpu-pack"; fi
 fi
-if [ ! -x "$pack/bin/hyperdet" ]; then
-    echo "check.sh: no $pack/bin/hyperdet: run tools/gpu/pack.sh first (or pass --pack DIR)" >&2
+if ! packed "$pack"; then
+    echo "check.sh: no $pack/bin/hyperdet.gz: run tools/gpu/pack.sh first (or pass --pack DIR)" >&2
     exit 2
 fi
 pack="$(cd "$pack" && pwd)"
 if [ -z "$work" ]; then work="$(mktemp -d /tmp/hyperdet-gpu.XXXXXX)"; fi
-mkdir -p "$work/logs" "$work/cfg" || exit 2
+mkdir -p "$work/logs" "$work/cfg" "$work/bin" || exit 2
 work="$(cd "$work" && pwd)"
 [ -n "$out" ] || out="$work"
 mkdir -p "$out" || exit 2
-hd="$pack/bin/hyperdet"
+# The binaries, unpacked into the work directory (pack.sh gzips them to fit 64 MiB).
+for b in hyperdet wgpu_parity; do
+    if [ -e "$pack/bin/$b.gz" ]; then
+        gzip -dc "$pack/bin/$b.gz" >"$work/bin/$b" && chmod +x "$work/bin/$b" || {
+            echo "check.sh: could not unpack $pack/bin/$b.gz into $work/bin" >&2
+            exit 2
+        }
+    elif [ -e "$pack/bin/$b" ]; then
+        ln -sf "$pack/bin/$b" "$work/bin/$b"
+    fi
+done
+hd="$work/bin/hyperdet"
 start=$(date +%s)
 deadline=$((start + budget))
 failed=0
@@ -162,7 +174,7 @@ else
 fi
 
 # --- the wgpu parity tests -------------------------------------------------------------------
-run_step 90 wgpu-parity "$pack/bin/wgpu_parity" --test-threads 1
+run_step 90 wgpu-parity "$work/bin/wgpu_parity" --test-threads 1
 res=$(grep -o 'test result: [a-zA-Z]*\. [0-9]* passed; [0-9]* failed' "$log" | tail -1)
 if [ "$rc" = 0 ] && [ -n "$res" ]; then
     row "wgpu parity tests (sparse block, UNet vs CPU)" "${res#test result: }" "2 passed" "$secs"

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Builds, strips and packs what tools/gpu/check.sh needs into one directory, for a GPU machine
 # that reaches no package registry and takes at most 64 MiB of carried files (docs/gpu.md):
-#   bin/hyperdet      the CLI built with --features wgpu, stripped
-#   bin/wgpu_parity   the wgpu parity test binary (the workspace test target wgpu_parity), stripped
+#   bin/hyperdet.gz     the CLI built with --features wgpu, stripped, gzipped
+#   bin/wgpu_parity.gz  the wgpu parity test binary (the workspace test target wgpu_parity), stripped, gzipped
 #   lib/libvulkan.so.1  this machine's Vulkan loader, used only where the GPU machine has none
 #   experiments/      the configs check.sh runs
 #   check.sh, MANIFEST (commit, sizes, sha256)
@@ -28,8 +28,12 @@ fi
 tmp="$pack.tmp.$$"
 rm -rf "$tmp"
 mkdir -p "$tmp/bin" "$tmp/lib" "$tmp/experiments"
+# Stripped, the two binaries are 76 + 64 MB (2026-12-25), over the 64 MiB by themselves; gzip
+# (on every Linux image, so the GPU machine can unpack them) brings them to about 20 + 16 MB.
+# check.sh unpacks them into its work directory.
 strip -o "$tmp/bin/hyperdet" "$CARGO_TARGET_DIR/release/hyperdet"
 strip -o "$tmp/bin/wgpu_parity" "$parity"
+gzip -9 "$tmp/bin/hyperdet" "$tmp/bin/wgpu_parity"
 loader=""
 for d in /usr/lib/x86_64-linux-gnu /usr/lib64 /usr/lib /lib/x86_64-linux-gnu; do
     if [ -e "$d/libvulkan.so.1" ]; then
