@@ -7,8 +7,10 @@
 # time and peak device memory, one network evaluation, the one-step student per keyframe) and
 # `infer` with full-size models (untrained: latency only) against the paper's RTX 4090 figures.
 #
-# Usage: check.sh [--small] [--pack DIR] [--work DIR] [--out DIR] [--budget SECONDS] [--device D]
+# Usage: check.sh [--small] [--pack DIR] [--work DIR] [--out DIR] [--budget SECONDS] [--slow N] [--device D]
 #   --small    the smoke configs everywhere (the end-to-end test on a software Vulkan driver)
+#   --slow N   every step may take N times its usual limit (a software driver on a few cores
+#              compiles and runs its kernels far slower than a GPU; give --budget to match)
 #   --device   the --device of every command (default wgpu; cpu dry-runs the script itself)
 #   --pack     what pack.sh wrote (default: this script's directory if it holds bin/hyperdet.gz,
 #              else target/gpu-pack under the repository root)
@@ -24,6 +26,7 @@ pack=""
 work=""
 out="${OUT:-}"
 budget=285
+slow=1
 dev=wgpu
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -32,6 +35,7 @@ while [ $# -gt 0 ]; do
     --work) work="${2:?--work needs a directory}"; shift ;;
     --out) out="${2:?--out needs a directory}"; shift ;;
     --budget) budget="${2:?--budget needs seconds}"; shift ;;
+    --slow) slow="${2:?--slow needs a factor}"; shift ;;
     --device) dev="${2:?--device needs cpu, wgpu or cuda}"; shift ;;
     -h | --help) sed -n '2,20p' "$0"; exit 0 ;;
     *) echo "check.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
@@ -41,6 +45,9 @@ done
 case "$dev" in cpu | wgpu | cuda) ;; *) echo "check.sh: --device $dev: must be cpu, wgpu or cuda" >&2; exit 2 ;; esac
 case "$budget" in
 '' | *[!0-9]*) echo "check.sh: --budget $budget: must be a whole number of seconds" >&2; exit 2 ;;
+esac
+case "$slow" in
+'' | 0 | *[!0-9]*) echo "check.sh: --slow $slow: must be a whole factor of at least 1" >&2; exit 2 ;;
 esac
 here="$(cd "$(dirname "$0")" && pwd)"
 packed() { [ -e "$1/bin/hyperdet.gz" ] || [ -x "$1/bin/hyperdet" ]; }
@@ -81,7 +88,7 @@ left() { echo $((deadline - $(date +%s))); }
 # Runs a command under what is left of the budget (at most $1 s), its output to logs/NN-$2.log;
 # sets $log, $secs and $rc (124: cut short).
 run_step() {
-    local cap="$1" name="$2"
+    local cap=$(($1 * slow)) name="$2"
     shift 2
     step_no=$((step_no + 1))
     log="$work/logs/$(printf %02d $step_no)-$name.log"
@@ -183,8 +190,12 @@ else
 fi
 
 # --- bench det -------------------------------------------------------------------------------
+# Six keyframes, three repetitions; --small times two keyframes once (a software driver runs a
+# training step in minutes).
+det_reps=(--frames 6 --reps 3)
+[ "$small" = 1 ] && det_reps=(--frames 2 --reps 1)
 for c in "${dets[@]}"; do
-    run_step 75 "bench-det-$c" "$hd" bench det "$pack/experiments/$c.toml" --data "$data" --device "$dev" --frames 6 --reps 3
+    run_step 75 "bench-det-$c" "$hd" bench det "$pack/experiments/$c.toml" --data "$data" --device "$dev" "${det_reps[@]}"
     e2e=$(sed -n 's/.*end to end (voxelize + forward + decode) \([0-9.]*\) ms.*/\1/p' "$log")
     step=$(sed -n 's/.*training step (batch \([0-9]*\),.*) \([0-9.]*\) ms (median.*/\2 ms (batch \1)/p' "$log")
     ref="-"
