@@ -331,42 +331,7 @@ fn train_det_killed_anywhere_ends_byte_identical() {
     let root = smoke(d.path());
     let out = d.path().join("runs");
     let cfg = d.path().join("det.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            r#"
-name = "det"
-out_dir = {out:?}
-[data]
-root = {root:?}
-train_split = "mini_train"
-val_split = "mini_val"
-input = "refined"
-[model]
-arch = "voxelnext"
-backbone_channels = [16, 16, 32, 32, 32, 32]
-blocks_per_stage = 1
-head_channels = 32
-bn_momentum = 0.1
-class_groups = [["car"], ["truck"], ["pedestrian"]]
-[model.grid]
-range = [-51.2, -51.2, -3.0, 51.2, 51.2, 5.0]
-voxel_size = [0.4, 0.4, 0.25]
-[train]
-epochs = 3
-batch_size = 2
-lr = 3e-3
-seed = 7
-checkpoint_every = 1
-[augment]
-flip = true
-rotate_deg = 22.5
-scale = [0.95, 1.05]
-copy_paste = {{ per_class = [2, 2, 1] }}
-"#
-        ),
-    )
-    .unwrap();
+    std::fs::write(&cfg, common::det_config("det", &root, &out)).unwrap();
     // With evaluation: the detections and metrics written after training are compared too.
     let args = os(&[&"train-det", &cfg]);
     killed_anywhere(

@@ -9,41 +9,8 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// A small VoxelNeXt on the `smoke` world: 3 epochs of 3 batches, a checkpoint every step.
-fn config(root: &Path, out: &Path) -> String {
-    format!(
-        r#"
-name = "kill"
-out_dir = {out:?}
-[data]
-root = {root:?}
-train_split = "mini_train"
-val_split = "mini_val"
-input = "refined"
-[model]
-arch = "voxelnext"
-backbone_channels = [16, 16, 32, 32, 32, 32]
-blocks_per_stage = 1
-head_channels = 32
-bn_momentum = 0.1
-class_groups = [["car"], ["truck"], ["pedestrian"]]
-[model.grid]
-range = [-51.2, -51.2, -3.0, 51.2, 51.2, 5.0]
-voxel_size = [0.4, 0.4, 0.25]
-[train]
-epochs = 3
-batch_size = 2
-lr = 3e-3
-seed = 7
-checkpoint_every = 1
-[augment]
-flip = true
-rotate_deg = 22.5
-scale = [0.95, 1.05]
-copy_paste = {{ per_class = [2, 2, 1] }}
-"#
-    )
-}
+mod common;
+use common::smoke;
 
 fn hyperdet(args: &[&std::ffi::OsStr]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_hyperdet"));
@@ -56,19 +23,6 @@ fn run_to_end(args: &[&std::ffi::OsStr]) -> String {
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(out.status.success(), "{args:?} failed: {err}");
     err
-}
-
-fn smoke(dir: &Path) -> std::path::PathBuf {
-    let root = dir.join("smoke");
-    let preset = hyperdet_data::synth::Preset::builtin("smoke").unwrap();
-    hyperdet_data::synth::generate(
-        &root,
-        &preset,
-        hyperdet_data::synth::OutputPolicy::default(),
-        &|_| {},
-    )
-    .unwrap();
-    root
 }
 
 /// Runs `args` to the end, then again killed with SIGKILL once two checkpoints have been
@@ -131,7 +85,7 @@ fn sigkill_between_checkpoints_then_rerun_gives_identical_weights() {
     // holds) is then the same file.
     let out = dir.path().join("runs");
     let cfg = dir.path().join("kill.toml");
-    std::fs::write(&cfg, config(&root, &out)).unwrap();
+    std::fs::write(&cfg, common::det_config("kill", &root, &out)).unwrap();
     let args = ["train-det".as_ref(), cfg.as_os_str(), "--no-eval".as_ref()];
     sigkill_then_rerun(
         &args,
